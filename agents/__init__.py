@@ -1,0 +1,4 @@
+"""ManiSkill agents of tandem3d_ms (registered on import)."""
+from .disco_finger import DiscoFinger, FingerGeometry, FINGER
+
+__all__ = ["DiscoFinger", "FingerGeometry", "FINGER"]

@@ -1,0 +1,479 @@
+"""TactileRecognize-v0: a floating tactile finger touches an unseen, fixed object with small 6-DOF moves.
+
+The TANDEM3D exploration environment (Xu et al., 2023) as a ManiSkill3 task on the PhysX CPU backend.
+It gives the raw tactile episode: recognition, termination by confidence and rewards belong to the learner
+(``tandem3d_ms.recognition``).
+
+**Actions** ``Discrete(12)``: 0 +x, 1 -x, 2 +y, 3 -y, 4 +z, 5 -z (1 cm along the workspace axes), 6 +roll,
+7 -roll, 8 +pitch, 9 -pitch, 10 +yaw, 11 -yaw (15 degrees about the workspace x, y, z axes through the
+tip apex).  A move is checked along its path on a lattice of sub-poses no finger point moves more than
+1 mm between; it stops before the first sub-pose that touches (separation <= 1 mm) the object or the
+table, so the finger never ends a step in contact.  A translation that would take the apex out of the
+workspace box (x, y in [-0.15, 0.15], z in [0, 0.35]) is refused: the finger stays and ``info`` says so.
+
+**Readings**: a touch of the sensing surface (hemisphere tip and 70 mm cylinder) gives one reading: the
+point of the finger surface nearest the object and the object's outward unit normal, workspace frame.
+Touches of the mount or the table block motion without a reading.  Noise per ``tandem3d_ms.noise``.
+
+**Randomisation** per episode: the object (uniform, or ``options={"object_name": ...}`` /
+``{"object_id": ...}``), its yaw (uniform), its x-y position (uniform in the 30 x 30 cm workspace among
+the positions where a downward ray at the workspace centre hits it) and the height of the table with the
+object on it (U(-2, 2) cm).  The finger starts pointing down with its apex 0.30 m above the centre.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import sapien
+import torch
+from gymnasium import spaces
+from scipy.spatial.transform import Rotation
+
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.building import actors
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.types import SceneConfig, SimConfig
+
+from tandem3d_ms.agents.disco_finger import FINGER, START_QPOS, DiscoFinger
+from tandem3d_ms.noise import make_noise
+from tandem3d_ms.objects import YCB10, resolve_objects
+
+ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "+roll", "-roll", "+pitch", "-pitch", "+yaw", "-yaw")
+WORKSPACE_LOW = np.array([-0.15, -0.15, 0.0])
+WORKSPACE_HIGH = np.array([0.15, 0.15, 0.35])
+TRANSLATION_STEP = 0.01
+ROTATION_STEP = np.deg2rad(15.0)
+TOUCH_SEPARATION = 1e-3  # a touch: PhysX separation at or below 1 mm
+SUBSTEP_DISPLACEMENT = 1e-3  # no finger point moves more than this between checked sub-poses
+FINGER_CONTACT_OFFSET = 0.02  # PhysX reports contacts (with their separation) within this distance
+OBJECT_CONTACT_OFFSET = 0.001
+BACKFACE_SEPARATION = -SUBSTEP_DISPLACEMENT
+SEPARATION_MARGIN = 5e-4  # slack on PhysX separations when skipping sub-poses
+TABLE_SHIFT = 0.02  # the table (and the object on it) moves in height by U(-2, 2) cm
+TABLE_HALF_SIZE = (0.4, 0.4, 0.05)
+NUM_MARKERS = 128  # reading markers drawn in rendered frames (the most recent ones)
+PARKED = np.array([0.0, 0.0, -10.0])  # where unused objects and markers wait, far from everything
+
+
+class MoveLattice:
+    """The checked sub-poses of the 12 moves: no finger point moves more than SUBSTEP_DISPLACEMENT between two."""
+
+    def __init__(self):
+        self.translation_substeps = int(np.ceil(TRANSLATION_STEP / SUBSTEP_DISPLACEMENT - 1e-9))
+        # A rotation by t about the apex moves a point at distance d by the chord 2 d sin(t / 2).
+        per_substep = 2.0 * np.arcsin(SUBSTEP_DISPLACEMENT / (2.0 * FINGER.reach))
+        self.rotation_substeps = int(np.ceil(ROTATION_STEP / per_substep - 1e-9))
+        nt, nr = self.translation_substeps, self.rotation_substeps
+        self.offsets, self.rotations = [], []
+        for move in range(6):
+            axis, sign = move // 2, 1.0 if move % 2 == 0 else -1.0
+            offsets = np.zeros((nt + 1, 3))
+            offsets[:, axis] = sign * TRANSLATION_STEP * np.arange(nt + 1) / nt
+            self.offsets.append(offsets)
+            rotvecs = np.zeros((nr + 1, 3))
+            rotvecs[:, axis] = sign * ROTATION_STEP * np.arange(nr + 1) / nr
+            self.rotations.append(Rotation.from_rotvec(rotvecs).as_matrix())  # about workspace axes
+
+    def count(self, move: int) -> int:
+        return self.translation_substeps if move < 6 else self.rotation_substeps
+
+    def displacement(self, move: int, j: int) -> float:
+        """Largest distance any finger point moves over j sub-poses of a move."""
+        if move < 6:
+            return TRANSLATION_STEP * j / self.translation_substeps
+        return 2.0 * FINGER.reach * math.sin(ROTATION_STEP * j / self.rotation_substeps / 2.0)
+
+    def free_substeps(self, move: int, slack: float) -> int:
+        """How many sub-poses ahead move every finger point by less than `slack` (at most all of them)."""
+        if slack <= 0.0:
+            return 0
+        n = self.count(move)
+        if move < 6:
+            j = math.ceil(slack / (TRANSLATION_STEP / n)) - 1
+        elif slack >= 2.0 * FINGER.reach:
+            return n
+        else:
+            j = math.ceil(2.0 * math.asin(slack / (2.0 * FINGER.reach)) / (ROTATION_STEP / n)) - 1
+        while j + 1 <= n and self.displacement(move, j + 1) < slack:  # guard against rounding
+            j += 1
+        while j > 0 and self.displacement(move, j) >= slack:
+            j -= 1
+        return min(max(j, 0), n)
+
+
+def quat_wxyz(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z, w >= 0) of a 3x3 rotation matrix (Shepperd's method)."""
+    m = rotation
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return -q if q[0] < 0 else q
+
+
+def check_action(action: Any) -> int:
+    """The action as an int in [0, 12), or a ValueError naming what was given."""
+    value = action
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    if isinstance(value, np.ndarray):
+        if value.size != 1 or value.ndim > 1:
+            raise ValueError(f"action {action!r} has shape {value.shape}; expected one integer in [0, 12)")
+        if not np.issubdtype(value.dtype, np.integer):
+            raise ValueError(f"action {action!r} has dtype {value.dtype}; expected an integer in [0, 12)")
+        value = int(value.reshape(()))
+    elif isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"action {action!r} of type {type(action).__name__}; expected an integer in [0, 12)")
+    if not 0 <= int(value) < len(ACTION_NAMES):
+        raise ValueError(f"action {action!r} is out of range; expected an integer in [0, 12): {ACTION_NAMES}")
+    return int(value)
+
+
+@register_env("TactileRecognize-v0", max_episode_steps=2000)
+class TactileRecognizeEnv(BaseEnv):
+    SUPPORTED_ROBOTS = ["disco_finger"]
+    SUPPORTED_OBS_MODES = ("state_dict", "none")
+    SUPPORTED_REWARD_MODES = ("none",)
+    agent: DiscoFinger
+
+    def __init__(self, *args, robot_uids="disco_finger", object_ids=YCB10, object_dir=None, noise="none",
+                 contact_prob=None, localization_mean=None, max_readings=512, path_check="fast", collision="mesh",
+                 **kwargs):
+        if kwargs.setdefault("num_envs", 1) != 1:
+            raise ValueError(f"num_envs={kwargs['num_envs']}; TactileRecognize-v0 runs one env per process on the "
+                             "PhysX CPU backend (GPU PhysX reports no contact points): vectorise with "
+                             "gymnasium's vector envs")
+        sim_backend = kwargs.setdefault("sim_backend", "physx_cpu")
+        if sim_backend not in ("physx_cpu", "cpu", "auto"):
+            raise ValueError(f"sim_backend={sim_backend!r}; expected 'physx_cpu' (contact points need the CPU backend)")
+        kwargs["sim_backend"] = "physx_cpu"
+        kwargs.setdefault("render_backend", "gpu" if torch.cuda.is_available() else "cpu")
+        kwargs.setdefault("obs_mode", "state_dict")
+        kwargs.setdefault("reward_mode", "none")
+        if path_check not in ("fast", "dense"):
+            raise ValueError(f"path_check={path_check!r}; expected 'fast' or 'dense'")
+        if collision not in ("mesh", "convex"):
+            raise ValueError(f"collision={collision!r}; expected 'mesh' (exact triangle mesh) or 'convex'")
+        self.collision = collision
+        if int(max_readings) < 1:
+            raise ValueError(f"max_readings={max_readings!r}; expected a positive integer")
+        self.object_assets = resolve_objects(tuple(object_ids), object_dir)
+        self.object_names = tuple(a.name for a in self.object_assets)
+        self.noise = make_noise(noise, contact_prob, localization_mean)
+        self.max_readings = int(max_readings)
+        self.path_check = path_check
+        self._lattice = MoveLattice()
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+        # One discrete move per step, in place of the agent's (empty) controller action space.
+        self.single_action_space = spaces.Discrete(len(ACTION_NAMES))
+        self.action_space = spaces.MultiDiscrete([len(ACTION_NAMES)])
+        self._orig_single_action_space = self.single_action_space
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        # No dynamics that matter are integrated: PhysX steps only to generate contacts for teleported poses.
+        # PCM is off: its persistent manifolds carry stale separations across teleports of a centimetre.
+        return SimConfig(sim_freq=100, control_freq=100,
+                         scene_config=SceneConfig(gravity=np.zeros(3), enable_pcm=True))
+
+    @property
+    def _default_sensor_configs(self):
+        return []
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(eye=[0.42, -0.42, 0.38], target=[0.0, 0.0, 0.09])
+        return CameraConfig("render_camera", pose, 512, 512, 0.9, 0.01, 10)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose())
+
+    def _load_scene(self, options: dict):
+        builder = self.scene.create_actor_builder()
+        builder.add_box_collision(half_size=TABLE_HALF_SIZE)
+        builder.add_box_visual(half_size=TABLE_HALF_SIZE,
+                               material=sapien.render.RenderMaterial(base_color=[0.82, 0.78, 0.72, 1]))
+        builder.initial_pose = sapien.Pose(p=[0, 0, -TABLE_HALF_SIZE[2]])
+        self.table = builder.build_static(name="table")
+        # Every object is loaded once and parked; a reset swaps objects by pose, never by reconfiguring.
+        self.objects = []
+        for i, asset in enumerate(self.object_assets):
+            builder = self.scene.create_actor_builder()
+            file_pose = sapien.Pose(p=asset.offset)
+            scale = [asset.scale] * 3
+            if self.collision == "mesh":
+                builder.add_nonconvex_collision_from_file(asset.mesh_file, pose=file_pose, scale=scale)
+            else:
+                files, several_per_file = asset.convex_parts()
+                for part in files:
+                    if several_per_file:
+                        builder.add_multiple_convex_collisions_from_file(part, pose=file_pose, scale=scale)
+                    else:
+                        builder.add_convex_collision_from_file(part, pose=file_pose, scale=scale)
+            builder.add_visual_from_file(asset.visual_file, pose=file_pose, scale=scale)
+            builder.initial_pose = sapien.Pose(p=PARKED + [0.5 * i, 0, 0])
+            self.objects.append(builder.build_static(name=asset.name))
+        self.markers = []
+        if self.render_mode is not None:
+            for i in range(NUM_MARKERS):
+                self.markers.append(actors.build_sphere(
+                    self.scene, radius=0.003, color=[0.1, 0.35, 0.95, 1], name=f"reading_marker_{i}",
+                    body_type="kinematic", add_collision=False, initial_pose=sapien.Pose(p=PARKED)))
+
+    def _after_reconfigure(self, options: dict):
+        # PhysX reports a pair within the sum of both shapes' offsets; the finger's alone sets the range
+        # (the separation bound used to skip sub-poses), small on the objects keeps meshes cheap.
+        self.agent.set_contact_offset(FINGER_CONTACT_OFFSET)
+        for actor in [self.table, *self.objects]:
+            for shape in actor._objs[0].find_component_by_type(sapien.physx.PhysxRigidStaticComponent).collision_shapes:
+                shape.set_contact_offset(OBJECT_CONTACT_OFFSET)
+        self._px = self.scene.px
+        self._finger_entity = self.agent.finger_component.entity
+        self._object_entities = [obj._objs[0] for obj in self.objects]
+        self._table_entity = self.table._objs[0]
+
+    # ------------------------------------------------------------------ episodes
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        self._rng = np.random.default_rng(int(self._episode_seed[0]))
+        self.object_id = self._choose_object(options)
+        self.object_name = self.object_names[self.object_id]
+        self.table_shift = float(self._rng.uniform(-TABLE_SHIFT, TABLE_SHIFT))
+        self.table.set_pose(sapien.Pose(p=[0, 0, self.table_shift - TABLE_HALF_SIZE[2]]))
+        for i, obj in enumerate(self.objects):
+            if i != self.object_id:
+                obj.set_pose(sapien.Pose(p=PARKED + [0.5 * i, 0, 0]))
+        self.finger_pos = START_QPOS[:3].copy()
+        self.finger_rot = np.eye(3)
+        self.agent.teleport(self.finger_pos, self.finger_rot)
+        self._px.step()  # scene queries see a moved articulation only after a step; the ray must miss the finger
+        self.object_pose = self._place_object()
+        for marker in self.markers:
+            marker.set_pose(sapien.Pose(p=PARKED))
+        self.counts = dict(steps=0, readings=0, true_readings=0, fake_readings=0, blocked=0, out_of_bounds=0,
+                           physx_queries=0)
+        self._separation_bound = self._query(self.finger_pos, self.finger_rot)[0]
+        self.agent.teleport(self.finger_pos, self.finger_rot)
+        self.readings = np.zeros((self.max_readings, 6), dtype=np.float32)
+        self.true_readings = np.zeros((self.max_readings, 6), dtype=np.float32)
+        self.num_readings = 0
+        self.new_reading = False
+        self.last_move = dict(blocked=False, out_of_bounds=False, touched_object=False, touched_mount=False,
+                              touched_table=False, fake_reading=False)
+
+    def _choose_object(self, options: dict) -> int:
+        if "object_name" in options:
+            name = options["object_name"]
+            if name not in self.object_names:
+                raise ValueError(f"object_name={name!r}; expected one of {list(self.object_names)}")
+            return self.object_names.index(name)
+        if "object_id" in options:
+            oid = options["object_id"]
+            if isinstance(oid, bool) or not isinstance(oid, (int, np.integer)) or not 0 <= oid < len(self.objects):
+                raise ValueError(f"object_id={oid!r}; expected an integer in [0, {len(self.objects)})")
+            return int(oid)
+        return int(self._rng.integers(len(self.objects)))
+
+    def _place_object(self) -> np.ndarray:
+        """Upright, uniform yaw, x-y uniform among positions where the object covers the workspace centre.
+
+        Drawing the object point q that sits over the centre uniformly from the object's footprint and
+        placing the object at -R(yaw) q is the same as drawing x-y uniformly and keeping positions where
+        a downward ray at the centre hits the object; q is drawn from the bounding box and kept only
+        when that ray (cast in PhysX, on the simulated geometry) hits, so the rule is checked, not assumed.
+        """
+        obj, asset = self.objects[self.object_id], self.object_assets[self.object_id]
+        (lo, hi) = asset.surface.bounds[:, :2]
+        for _ in range(10_000):
+            yaw = self._rng.uniform(0.0, 2 * np.pi)
+            rot = Rotation.from_euler("z", yaw)
+            q = np.array([*self._rng.uniform(lo, hi), 0.0])
+            xy = -rot.apply(q)[:2]
+            if np.any(np.abs(xy) > WORKSPACE_HIGH[:2]):
+                continue
+            pos = np.array([xy[0], xy[1], self.table_shift])
+            quat_wxyz = np.roll(rot.as_quat(), 1)
+            obj.set_pose(sapien.Pose(p=pos, q=quat_wxyz))
+            if self.centre_hit_entity(from_height=self.table_shift + asset.height + 0.01) \
+                    is self._object_entities[self.object_id]:
+                return np.concatenate([pos, quat_wxyz])
+        raise RuntimeError(f"could not place {asset.name} over the workspace centre; is its mesh empty?")
+
+    def centre_hit_entity(self, from_height: float):
+        """The entity a downward ray at the workspace centre, cast from `from_height`, hits first."""
+        hit = self._px.raycast(np.array([0.0, 0.0, from_height]), np.array([0.0, 0.0, -1.0]), 2.0)
+        return None if hit is None else hit.component.entity
+
+    # ------------------------------------------------------------------ stepping
+    def _step_action(self, action):
+        move = check_action(action)
+        self._move(move)
+        return torch.tensor([move])
+
+    def step(self, action):
+        check_action(action)  # before any wrapper state changes
+        return super().step(action)
+
+    def _subpose(self, move: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Apex position and rotation of the k-th of a move's sub-poses (k = 0 is the current pose)."""
+        if move < 6:
+            return self.finger_pos + self._lattice.offsets[move][k], self.finger_rot
+        return self.finger_pos, self._lattice.rotations[move - 6][k] @ self.finger_rot
+
+    def _move(self, move: int) -> None:
+        n = self._lattice.count(move)
+        flags = dict(blocked=False, out_of_bounds=False, touched_object=False, touched_mount=False,
+                     touched_table=False, fake_reading=False)
+        reading = None
+        end_pos, _ = self._subpose(move, n)
+        if np.any(end_pos < WORKSPACE_LOW - 1e-9) or np.any(end_pos > WORKSPACE_HIGH + 1e-9):
+            flags["out_of_bounds"] = True
+            last_free, contact = 0, None
+        else:
+            last_free, contact = self._first_touch(move, n)
+        touch_pose = None
+        if contact is not None:
+            flags["blocked"] = True
+            kind, point, normal = contact
+            flags[f"touched_{kind}"] = True
+            if kind == "object":
+                reading, touch_pose = np.concatenate([point, normal]), self._subpose(move, last_free + 1)
+        self.finger_pos, self.finger_rot = self._subpose(move, last_free)
+        self.agent.teleport(self.finger_pos, self.finger_rot)
+        self._record(reading, touch_pose, flags)
+
+    def _first_touch(self, move: int, n: int):
+        """(index of the last touch-free sub-pose, contact at the next one or None) along a move.
+
+        Equivalent to checking every sub-pose ("dense"): the separation of the last checked pose minus
+        the displacement since then bounds the separation of every pose in between, so the poses that
+        cannot touch are skipped.  With no contact reported, the separation is at least the contact offset.
+        """
+        lattice = self._lattice
+        bound, checked, k = self._separation_bound, 0, 0
+        while k < n:
+            skip = 0 if self.path_check == "dense" else \
+                lattice.free_substeps(move, bound - TOUCH_SEPARATION - SEPARATION_MARGIN)
+            if k + skip >= n:  # every remaining pose is provably touch-free
+                self._separation_bound = bound - lattice.displacement(move, n - checked)
+                return n, None
+            k += skip + 1
+            pos, rot = self._subpose(move, k)
+            separation, contact = self._query(pos, rot)
+            if separation <= TOUCH_SEPARATION:
+                # Rest at k - 1, which is touch-free; its separation is at least the older bound.
+                older = bound - lattice.displacement(move, k - 1 - checked)
+                self._separation_bound = max(older, separation - lattice.displacement(move, 1))
+                return k - 1, contact
+            bound, checked = separation, k
+        self._separation_bound = bound
+        return n, None
+
+    def _query(self, pos: np.ndarray, rot: np.ndarray):
+        """Place the finger and let PhysX report contacts: (least separation, touch contact or None)."""
+        self.agent.teleport(pos, rot)
+        self._px.step()
+        self.counts["physx_queries"] += 1
+        best, best_point = FINGER_CONTACT_OFFSET, None
+        for contact in self._px.get_contacts():
+            e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
+            if e0 is self._finger_entity:
+                other = e1
+            elif e1 is self._finger_entity:
+                other = e0
+            else:
+                continue
+            for point in contact.points:
+                # Checked poses never start more than one sub-step into contact, so a deeper penetration is
+                # a triangle seen from behind (the far side of a thin wall: mug, bowl), not a touch.
+                if BACKFACE_SEPARATION < point.separation < best:
+                    best, best_point = point.separation, (other, point.position)
+        if best > TOUCH_SEPARATION or best_point is None:
+            return best, None
+        other, position = best_point
+        # The reading is the finger-surface point nearest the contact, and the object's outward normal there
+        # is the finger's inward normal.  Derived from the finger's geometry (not PhysX's normal, whose
+        # sign convention differs between convex and triangle-mesh contacts).
+        local = rot.T @ (np.asarray(position, dtype=np.float64) - pos)
+        surface_point, finger_normal = FINGER.project(local)
+        finger_point, normal = pos + rot @ surface_point, -(rot @ finger_normal)
+        if other is self._table_entity:
+            return best, ("table", finger_point, normal)
+        kind = "object" if FINGER.is_sensing(surface_point) else "mount"
+        return best, (kind, finger_point, normal)
+
+    def _record(self, reading: np.ndarray | None, touch_pose: tuple | None, flags: dict) -> None:
+        """Apply the sensor noise and store the step's reading, if any."""
+        true_reading = reading
+        if reading is not None:
+            # Localisation noise acts on the finger as it was at the touch, not where it came to rest.
+            reading = self.noise.displace(self._rng, reading, *touch_pose)
+        else:
+            reading = self.noise.fake_reading(self._rng, self.finger_pos, self.finger_rot)
+            flags["fake_reading"] = reading is not None
+        self.new_reading = reading is not None
+        self.counts["steps"] += 1
+        self.counts["blocked"] += int(flags["blocked"])
+        self.counts["out_of_bounds"] += int(flags["out_of_bounds"])
+        if reading is not None:
+            # The buffers keep the most recent max_readings readings (oldest first).
+            slot = min(self.num_readings, self.max_readings - 1)
+            if self.num_readings >= self.max_readings:
+                self.readings[:-1] = self.readings[1:]
+                self.true_readings[:-1] = self.true_readings[1:]
+            self.readings[slot] = reading
+            # A fake reading has no true counterpart: its row in true_readings is NaN.
+            self.true_readings[slot] = np.nan if true_reading is None else true_reading
+            if self.markers:
+                marker = self.markers[self.num_readings % len(self.markers)]
+                marker.set_pose(sapien.Pose(p=reading[:3]))
+            self.num_readings += 1
+            self.counts["readings"] += 1
+            self.counts["true_readings"] += int(true_reading is not None)
+            self.counts["fake_readings"] += int(true_reading is None)
+        self.last_move = flags
+
+    # ------------------------------------------------------------------ observations and info
+    def tip_axis(self) -> np.ndarray:
+        """Unit vector the finger points along (from the mount towards the tip)."""
+        return -self.finger_rot[:, 2]
+
+    def finger_pose(self) -> np.ndarray:
+        """Apex position and orientation quaternion (w, x, y, z), workspace frame."""
+        return np.concatenate([self.finger_pos, quat_wxyz(self.finger_rot)])
+
+    def evaluate(self):
+        info = dict(
+            object_id=torch.tensor([self.object_id]),
+            object_name=self.object_name,
+            object_pose=torch.from_numpy(self.object_pose[None].astype(np.float32)),
+            true_readings=torch.from_numpy(self.true_readings[None].copy()),
+            num_readings=torch.tensor([self.num_readings]),
+        )
+        info.update({k: torch.from_numpy(np.array([v])) for k, v in self.last_move.items()})
+        info.update({f"count_{k}": torch.from_numpy(np.array([v])) for k, v in self.counts.items()})
+        return info
+
+    def _get_obs_state_dict(self, info: dict):
+        return dict(
+            readings=torch.from_numpy(self.readings[None].copy()),
+            num_readings=torch.from_numpy(np.array([min(self.num_readings, self.max_readings)], dtype=np.int32)),
+            tip_pos=torch.from_numpy(self.finger_pos[None].astype(np.float32)),
+            tip_axis=torch.from_numpy(self.tip_axis()[None].astype(np.float32)),
+            finger_pose=torch.from_numpy(self.finger_pose()[None].astype(np.float32)),
+            new_reading=torch.from_numpy(np.array([self.new_reading])),
+        )

@@ -1,0 +1,55 @@
+"""Shared fixtures.  The object meshes come from $TANDEM3D_OBJECT_DIR (CI points it at the YCB folder)
+or from ManiSkill's downloaded YCB assets."""
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tandem3d_ms  # noqa: F401  (registers the env)
+from tandem3d_ms.objects import OBJECT_DIR_ENV, YCB10, maniskill_ycb_dir
+
+
+def _objects_available() -> bool:
+    return bool(os.environ.get(OBJECT_DIR_ENV)) or (maniskill_ycb_dir() / "info_pick_v0.json").is_file()
+
+
+requires_objects = pytest.mark.skipif(not _objects_available(), reason=(
+    f"no object meshes: set {OBJECT_DIR_ENV} or run `python -m mani_skill.utils.download_asset ycb`"))
+
+
+def make_env(**kwargs):
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    return CPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs))
+
+
+@pytest.fixture(scope="session")
+def env():
+    """One noise-free env over the 10 objects, shared by the read-only tests."""
+    e = make_env()
+    yield e
+    e.close()
+
+
+def touching_rollout(env, seed: int, steps: int, explorer_seed: int | None = None, options=None):
+    """Run the touch-seeking explorer; returns the per-step list of (obs, info)."""
+    from tandem3d_ms.explorers import TouchSeekingExplorer
+
+    explorer = TouchSeekingExplorer(seed=seed if explorer_seed is None else explorer_seed)
+    obs, info = env.reset(seed=seed, options=options)
+    out = []
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(explorer.act(obs))
+        out.append((obs, info))
+    return out
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
+
+
+__all__ = ["requires_objects", "make_env", "touching_rollout", "YCB10"]
