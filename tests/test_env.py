@@ -1,0 +1,240 @@
+"""TactileRecognize-v0: registration, actions, contact geometry, placement, determinism, errors."""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from conftest import make_env, requires_objects, touching_rollout
+from tandem3d_ms.agents import FINGER
+from tandem3d_ms.tasks.tactile_recognize import (ROTATION_STEP, TOUCH_SEPARATION, TRANSLATION_STEP,
+                                                 WORKSPACE_HIGH, WORKSPACE_LOW)
+from tandem3d_ms.viz import object_mesh_in_workspace
+
+pytestmark = requires_objects
+
+
+def placed_mesh(env, info):
+    base = env.unwrapped
+    return object_mesh_in_workspace(base.object_assets[int(info["object_id"])].surface, info["object_pose"])
+
+
+def test_both_ids_make_the_env_with_discrete_actions():
+    for env_id in ("TactileRecognize-v0", "tandem3d_ms:TactileRecognize-v0"):
+        env = gym.make(env_id, object_ids=["025_mug"])
+        assert env.unwrapped.single_action_space == gym.spaces.Discrete(12)
+        obs, info = env.reset(seed=0)
+        assert obs["readings"].shape == (1, 512, 6) and info["object_name"] == "025_mug"
+        env.close()
+
+
+def test_episodes_truncate_at_2000_steps(env):
+    env.reset(seed=0)
+    for step in range(1, 2001):
+        _, _, terminated, truncated, _ = env.step(4 if step % 2 else 5)  # up and down in free space
+        assert not terminated
+        assert truncated == (step == 2000)
+
+
+def test_observation_and_info_layout(env):
+    obs, info = env.reset(seed=3)
+    assert set(obs) == {"readings", "num_readings", "tip_pos", "tip_axis", "finger_pose", "new_reading"}
+    assert obs["readings"].shape == (512, 6) and int(obs["num_readings"]) == 0
+    np.testing.assert_allclose(obs["tip_pos"], [0, 0, 0.30], atol=1e-6)
+    np.testing.assert_allclose(obs["tip_axis"], [0, 0, -1], atol=1e-6)
+    np.testing.assert_allclose(obs["finger_pose"], [0, 0, 0.30, 1, 0, 0, 0], atol=1e-6)
+    assert info["object_name"] == env.unwrapped.object_names[int(info["object_id"])]
+    assert info["object_pose"].shape == (7,) and info["true_readings"].shape == (512, 6)
+    for flag in ("blocked", "out_of_bounds", "touched_object", "touched_mount", "touched_table", "fake_reading"):
+        assert flag in info
+
+
+@pytest.mark.parametrize("action", range(12))
+def test_each_action_moves_the_apex_as_specified(env, action):
+    env.reset(seed=0)
+    base = env.unwrapped
+    pos0, rot0 = base.finger_pos.copy(), base.finger_rot.copy()
+    obs, _, _, _, info = env.step(action)
+    assert not info["blocked"] and not info["out_of_bounds"]
+    axis, sign = action % 6 // 2, 1 if action % 2 == 0 else -1
+    if action < 6:
+        expected = pos0.copy()
+        expected[axis] += sign * TRANSLATION_STEP
+        np.testing.assert_allclose(obs["tip_pos"], expected, atol=1e-6)
+        np.testing.assert_allclose(base.finger_rot, rot0, atol=1e-9)
+    else:
+        np.testing.assert_allclose(obs["tip_pos"], pos0, atol=1e-6)  # rotations are about the apex
+        rotvec = np.zeros(3)
+        rotvec[axis] = sign * ROTATION_STEP
+        expected = Rotation.from_rotvec(rotvec).as_matrix() @ rot0  # about the workspace axis
+        np.testing.assert_allclose(base.finger_rot, expected, atol=1e-9)
+    # PhysX holds the finger where the env says it is.
+    link_pose = base.agent.finger_link.pose
+    np.testing.assert_allclose(link_pose.p[0].numpy(), obs["tip_pos"], atol=1e-5)
+    q = link_pose.q[0].numpy()
+    np.testing.assert_allclose(Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix(), base.finger_rot, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [12, -1, 3.0, "1", None, True, np.array([1, 2]), np.array([0.5]),
+                                 np.zeros((1, 1, 1), dtype=int)])
+def test_bad_actions_raise_value_error_naming_the_value(env, bad):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(bad)
+
+
+def test_valid_action_forms_are_accepted(env):
+    env.reset(seed=0)
+    for action in (1, np.int64(0), np.array(2), np.array([3])):
+        env.step(action)
+
+
+def test_move_out_of_the_workspace_is_refused(env):
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):  # 0.30 -> 0.35 m, the top of the box
+        obs, _, _, _, info = env.step(4)
+        assert not info["out_of_bounds"]
+    np.testing.assert_allclose(obs["tip_pos"][2], WORKSPACE_HIGH[2], atol=1e-6)
+    obs2, _, _, _, info = env.step(4)
+    assert info["out_of_bounds"] and not info["blocked"]
+    np.testing.assert_allclose(obs2["tip_pos"], obs["tip_pos"])
+    assert int(info["count_out_of_bounds"]) == 1
+
+
+def test_readings_lie_on_the_object_surface_with_its_normal(env):
+    """Noise-free readings: within 2 mm of the mesh, normal along the mesh's outward distance gradient."""
+    distances, angles, count = [], [], 0
+    for seed in range(24):
+        _, info = touching_rollout(env, seed, 120)[-1]
+        n = int(info["num_readings"])
+        if n == 0:
+            continue
+        readings = info["true_readings"][:n].astype(np.float64)
+        mesh = placed_mesh(env, info)
+        closest, distance, _ = trimesh.proximity.closest_point(mesh, readings[:, :3])
+        distances.append(distance)
+        away = readings[:, :3] - closest
+        far = np.linalg.norm(away, axis=1) > 2e-4  # the gradient is defined off the surface
+        if np.any(far):
+            outward = away[far] / np.linalg.norm(away[far], axis=1, keepdims=True)
+            cos = np.sum(outward * readings[far, 3:], axis=1)
+            angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+        np.testing.assert_allclose(np.linalg.norm(readings[:, 3:], axis=1), 1.0, atol=1e-5)
+        count += n
+    distances, angles = np.concatenate(distances), np.concatenate(angles)
+    assert count > 200
+    assert distances.max() < 2e-3, f"a reading {distances.max() * 1000:.2f} mm off the surface"
+    assert np.median(angles) < 5.0 and np.percentile(angles, 95) < 30.0 and angles.max() < 90.0
+
+
+def test_finger_never_penetrates(env):
+    """After every step the finger's capsule is outside the mesh, by more than the touch distance."""
+    axis_heights = np.linspace(FINGER.axis_low, FINGER.axis_high, 40)
+    checked = 0
+    for seed in range(6):
+        obs, info = env.reset(seed=100 + seed)
+        mesh = placed_mesh(env, info)
+        from tandem3d_ms.explorers import TouchSeekingExplorer
+        explorer = TouchSeekingExplorer(seed=seed)
+        base = env.unwrapped
+        for _ in range(100):
+            obs, _, _, _, info = env.step(explorer.act(obs))
+            axis = base.finger_pos + (base.finger_rot @ np.stack([0 * axis_heights, 0 * axis_heights,
+                                                                   axis_heights])).T
+            assert not mesh.contains(axis).any()
+            clearance = trimesh.proximity.closest_point(mesh, axis)[1].min() - FINGER.radius
+            assert clearance > 0.5 * TOUCH_SEPARATION
+            lowest = (base.finger_pos + base.finger_rot @ [0, 0, FINGER.radius])[2] - FINGER.radius
+            assert lowest > base.table_shift  # above the table
+            checked += 1
+    assert checked == 600
+
+
+def test_placement_covers_the_workspace_centre(env):
+    yaws, heights, xs = [], [], []
+    for seed in range(150):
+        _, info = env.reset(seed=seed)
+        pose = info["object_pose"]
+        assert np.all(np.abs(pose[:2]) <= WORKSPACE_HIGH[:2] + 1e-9)
+        assert abs(pose[2] - env.unwrapped.table_shift) < 1e-6 and abs(pose[2]) <= 0.02 + 1e-9
+        rot = Rotation.from_quat(pose[[4, 5, 6, 3]])
+        np.testing.assert_allclose(rot.apply([0, 0, 1]), [0, 0, 1], atol=1e-6)  # upright
+        mesh = placed_mesh(env, info)
+        hit = mesh.ray.intersects_any([[0, 0, 1.0]], [[0, 0, -1.0]])[0]
+        if not hit:  # PhysX and trimesh may disagree on a ray that grazes an edge
+            line = [[0, 0, z] for z in np.linspace(*mesh.bounds[:, 2], 50)]
+            assert trimesh.proximity.closest_point(mesh, line)[1].min() < 1e-3
+        yaws.append(rot.as_euler("xyz")[2])
+        heights.append(pose[2])
+        xs.append(pose[0])
+    assert np.std(yaws) > 1.4 and np.ptp(heights) > 0.03 and np.ptp(xs) > 0.05
+    counts = np.bincount([env.reset(seed=s)[1]["object_id"] for s in range(200)], minlength=10)
+    assert counts.min() > 5  # every object is drawn
+
+
+def test_reset_options_choose_the_object(env):
+    _, info = env.reset(seed=0, options={"object_name": "019_pitcher_base"})
+    assert info["object_name"] == "019_pitcher_base" and int(info["object_id"]) == 5
+    _, info = env.reset(seed=0, options={"object_id": 3})
+    assert info["object_name"] == "006_mustard_bottle"
+    with pytest.raises(ValueError, match="object_name"):
+        env.reset(seed=0, options={"object_name": "999_nothing"})
+    with pytest.raises(ValueError, match="object_id"):
+        env.reset(seed=0, options={"object_id": 10})
+
+
+def _trajectory(env, seed, steps=150):
+    rollout = touching_rollout(env, seed, steps)
+    return (np.stack([o["finger_pose"] for o, _ in rollout]), rollout[-1][0]["readings"].copy(),
+            rollout[-1][1]["object_pose"].copy())
+
+
+def test_a_seed_reproduces_an_episode_exactly():
+    env = make_env(noise="high", contact_prob=0.02)
+    first = _trajectory(env, 7)
+    other = _trajectory(env, 8)
+    again = _trajectory(env, 7)
+    env.close()
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(first[2], other[2])
+
+
+def test_fast_path_check_equals_dense_substepping():
+    """Skipping provably free sub-poses changes nothing: same poses, contacts and readings on >= 3,000 moves."""
+    fast, dense = make_env(path_check="fast"), make_env(path_check="dense")
+    moves = touches = 0
+    for seed in range(20):
+        a, b = touching_rollout(fast, seed, 160), touching_rollout(dense, seed, 160)
+        for (obs_a, info_a), (obs_b, info_b) in zip(a, b):
+            np.testing.assert_array_equal(obs_a["finger_pose"], obs_b["finger_pose"])
+            assert bool(info_a["blocked"]) == bool(info_b["blocked"])
+            touches += int(info_a["blocked"])
+            moves += 1
+        np.testing.assert_array_equal(a[-1][0]["readings"], b[-1][0]["readings"])
+        assert int(a[-1][1]["count_physx_queries"]) < int(b[-1][1]["count_physx_queries"])
+    fast.close()
+    dense.close()
+    assert moves >= 3000 and touches > 300
+
+
+def test_missing_assets_name_the_download_command_and_variable(tmp_path, monkeypatch):
+    with pytest.raises(FileNotFoundError, match="download_asset ycb.*TANDEM3D_OBJECT_DIR"):
+        gym.make("TactileRecognize-v0", object_ids=["025_mug"], object_dir=str(tmp_path))
+    with pytest.raises(FileNotFoundError, match="TANDEM3D_OBJECT_DIR"):
+        gym.make("TactileRecognize-v0", object_dir=str(tmp_path / "nowhere"))
+    monkeypatch.delenv("TANDEM3D_OBJECT_DIR", raising=False)
+    monkeypatch.setenv("MS_ASSET_DIR", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match="download_asset ycb"):
+        gym.make("TactileRecognize-v0")
+
+
+def test_bad_kwargs_are_refused():
+    with pytest.raises(ValueError, match="noise"):
+        gym.make("TactileRecognize-v0", noise="medium")
+    with pytest.raises(ValueError, match="num_envs"):
+        gym.make("TactileRecognize-v0", num_envs=4)
+    with pytest.raises(ValueError, match="collision"):
+        gym.make("TactileRecognize-v0", collision="voxels")
