@@ -1,0 +1,113 @@
+"""Object sources: ManiSkill's YCB layout, plain folders, CoACD decomposition and its cache."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import make_env, touching_rollout
+from tandem3d_ms.objects import OBJECT_DIR_ENV, YCB10, decompose, load_object_set, resolve_objects
+from tandem3d_ms.viz import object_mesh_in_workspace
+
+# These tests build their fixtures from a folder of canonical meshes.
+FOLDER = Path(os.environ.get(OBJECT_DIR_ENV, "")) if os.environ.get(OBJECT_DIR_ENV) else None
+pytestmark = pytest.mark.skipif(FOLDER is None, reason=f"needs {OBJECT_DIR_ENV}: a folder of <id>/collision.obj")
+OBJECTS = ["004_sugar_box", "025_mug"]
+SHIFT = np.array([0.013, -0.021, -0.034])  # ManiSkill's files are not in our canonical frame
+
+
+def _folder() -> Path:
+    return FOLDER
+
+
+@pytest.fixture(scope="module")
+def maniskill_layout(tmp_path_factory):
+    """$MS_ASSET_DIR as `download_asset ycb` lays it out, built from the canonical meshes shifted by SHIFT."""
+    root = tmp_path_factory.mktemp("ms_assets")
+    ycb = root / "data" / "assets" / "mani_skill2_ycb"
+    info = {}
+    for oid in OBJECTS:
+        mesh = trimesh.load(_folder() / oid / "collision.obj", force="mesh", process=False)
+        mesh.apply_translation(SHIFT)
+        folder = ycb / "models" / oid
+        folder.mkdir(parents=True)
+        mesh.export(folder / "textured.obj")
+        hulls = [trimesh.convex.convex_hull(mesh)]  # one convex piece is enough for the layout
+        trimesh.util.concatenate(hulls).export(folder / "collision.ply")
+        info[oid] = {"bbox": {"min": mesh.bounds[0].tolist(), "max": mesh.bounds[1].tolist()}, "scales": [1.0]}
+    (ycb / "info_pick_v0.json").write_text(json.dumps(info))
+    return root
+
+
+def test_maniskill_layout_is_recentred_into_the_canonical_frame(maniskill_layout, monkeypatch):
+    monkeypatch.delenv(OBJECT_DIR_ENV)
+    monkeypatch.setenv("MS_ASSET_DIR", str(maniskill_layout))
+    assets = resolve_objects(OBJECTS)
+    for asset in assets:
+        canonical = trimesh.load(_folder() / asset.name / "collision.obj", force="mesh", process=False)
+        lo, hi = asset.surface.bounds
+        np.testing.assert_allclose([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 0.0, atol=1e-9)
+        # The same mesh, back where it was up to the canonical files' own rounding (under a millimetre; SHIFT is centimetres).
+        residual = asset.surface.vertices - canonical.vertices
+        np.testing.assert_allclose(residual, residual[:1].repeat(len(residual), 0), atol=1e-9)
+        assert np.linalg.norm(residual[0]) < 1e-3
+
+
+def test_maniskill_layout_env_gives_readings_on_the_surface(maniskill_layout, monkeypatch):
+    monkeypatch.delenv(OBJECT_DIR_ENV)
+    monkeypatch.setenv("MS_ASSET_DIR", str(maniskill_layout))
+    env = make_env(object_ids=OBJECTS)
+    base = env.unwrapped
+    total = 0
+    for seed in range(4):
+        _, info = touching_rollout(env, seed, 100)[-1]
+        n = int(info["num_readings"])
+        mesh = object_mesh_in_workspace(base.object_assets[int(info["object_id"])].surface, info["object_pose"])
+        assert abs(mesh.bounds[0, 2] - base.table_shift) < 1e-5  # resting on the table
+        if n:
+            assert trimesh.proximity.closest_point(mesh, info["true_readings"][:n, :3])[1].max() < 2e-3
+        total += n
+    env.close()
+    assert total > 10
+
+
+def test_object_sets_are_defined_in_assets():
+    assert load_object_set("ycb10") == YCB10 and len(YCB10) == 10
+    assert YCB10.index("003_cracker_box") == 0 and YCB10.index("035_power_drill") == 9
+    with pytest.raises(ValueError, match="object_set"):
+        load_object_set("ycb11")
+
+
+def test_coacd_runs_once_and_is_cached_outside_the_source(tmp_path, monkeypatch):
+    monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
+    source = tmp_path / "objects" / "004_sugar_box"
+    source.mkdir(parents=True)
+    (source / "collision.obj").write_bytes((_folder() / "004_sugar_box" / "collision.obj").read_bytes())
+    files = decompose(source / "collision.obj")
+    assert files and all(Path(f).is_file() and str(tmp_path / "cache") in f for f in files)
+    assert sorted(p.name for p in source.iterdir()) == ["collision.obj"]  # nothing written beside the input
+    stamp = [Path(f).stat().st_mtime_ns for f in files]
+    assert decompose(source / "collision.obj") == files  # cache hit: same files, untouched
+    assert [Path(f).stat().st_mtime_ns for f in files] == stamp
+    # The parts cover the mesh: every surface point is within 2 mm of a part.
+    mesh = trimesh.load(source / "collision.obj", force="mesh")
+    parts = [trimesh.load(f, force="mesh") for f in files]
+    points = mesh.sample(500, seed=0)
+    distance = np.min([trimesh.proximity.closest_point(p, points)[1] for p in parts], axis=0)
+    assert distance.max() < 2e-3
+    # Other content or parameters: another cache entry.
+    other = decompose(source / "collision.obj", params={"threshold": 0.1, "seed": 0})
+    assert Path(other[0]).parent != Path(files[0]).parent
+
+
+def test_convex_collision_mode_runs(tmp_path, monkeypatch):
+    monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
+    env = make_env(object_ids=["004_sugar_box"], collision="convex")
+    _, info = touching_rollout(env, 0, 80)[-1]
+    env.close()
+    assert int(info["num_readings"]) > 0
