@@ -44,9 +44,16 @@ class TouchSeekingExplorer:
         target = np.asarray(obs["readings"])[count - 1, :3]
         offset = target - np.asarray(obs["tip_pos"])
         if np.linalg.norm(offset) > self.near and self.rng.random() < 0.7:
-            axis = int(np.argmax(np.abs(offset)))
-            return 2 * axis + (0 if offset[axis] > 0 else 1)
+            return self._towards(offset)
+        if self.rng.random() < 0.5:  # press into the surface again, against its normal
+            return self._towards(-np.asarray(obs["readings"])[count - 1, 3:])
         return int(self.rng.integers(12))
+
+    @staticmethod
+    def _towards(direction: np.ndarray) -> int:
+        """The translation along the axis that best follows `direction`."""
+        axis = int(np.argmax(np.abs(direction)))
+        return 2 * axis + (0 if direction[axis] > 0 else 1)
 
 
 EXPLORERS = {"random": RandomExplorer, "touch-seeking": TouchSeekingExplorer}

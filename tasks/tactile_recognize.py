@@ -52,7 +52,7 @@ SUBSTEP_DISPLACEMENT = 1e-3  # no finger point moves more than this between chec
 FINGER_CONTACT_OFFSET = 0.02  # PhysX reports contacts (with their separation) within this distance
 OBJECT_CONTACT_OFFSET = 0.001
 BACKFACE_SEPARATION = -SUBSTEP_DISPLACEMENT
-SEPARATION_MARGIN = 5e-4  # slack on PhysX separations when skipping sub-poses
+SEPARATION_MARGIN = 3e-3  # slack for PhysX separations: near mesh edges they run up to ~2.5 mm high
 TABLE_SHIFT = 0.02  # the table (and the object on it) moves in height by U(-2, 2) cm
 TABLE_HALF_SIZE = (0.4, 0.4, 0.05)
 NUM_MARKERS = 128  # reading markers drawn in rendered frames (the most recent ones)
@@ -197,7 +197,7 @@ class TactileRecognizeEnv(BaseEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at(eye=[0.42, -0.42, 0.38], target=[0.0, 0.0, 0.09])
+        pose = sapien_utils.look_at(eye=[0.34, -0.34, 0.36], target=[0.0, 0.0, 0.12])
         return CameraConfig("render_camera", pose, 512, 512, 0.9, 0.01, 10)
 
     def _load_agent(self, options: dict):
@@ -232,7 +232,7 @@ class TactileRecognizeEnv(BaseEnv):
         if self.render_mode is not None:
             for i in range(NUM_MARKERS):
                 self.markers.append(actors.build_sphere(
-                    self.scene, radius=0.003, color=[0.1, 0.35, 0.95, 1], name=f"reading_marker_{i}",
+                    self.scene, radius=0.004, color=[0.1, 0.95, 0.2, 1], name=f"reading_marker_{i}",
                     body_type="kinematic", add_collision=False, initial_pose=sapien.Pose(p=PARKED)))
 
     def _after_reconfigure(self, options: dict):

@@ -104,8 +104,8 @@ def test_move_out_of_the_workspace_is_refused(env):
 
 
 def test_readings_lie_on_the_object_surface_with_its_normal(env):
-    """Noise-free readings: within 2 mm of the mesh, normal along the mesh's outward distance gradient."""
-    distances, angles, count = [], [], 0
+    """Noise-free readings: within 2 mm of the mesh, normal along the mesh's local outward normal."""
+    distances, face_angles, gradient_angles, count = [], [], [], 0
     for seed in range(24):
         _, info = touching_rollout(env, seed, 120)[-1]
         n = int(info["num_readings"])
@@ -113,20 +113,23 @@ def test_readings_lie_on_the_object_surface_with_its_normal(env):
             continue
         readings = info["true_readings"][:n].astype(np.float64)
         mesh = placed_mesh(env, info)
-        closest, distance, _ = trimesh.proximity.closest_point(mesh, readings[:, :3])
+        closest, distance, triangle = trimesh.proximity.closest_point(mesh, readings[:, :3])
         distances.append(distance)
-        away = readings[:, :3] - closest
-        far = np.linalg.norm(away, axis=1) > 2e-4  # the gradient is defined off the surface
-        if np.any(far):
-            outward = away[far] / np.linalg.norm(away[far], axis=1, keepdims=True)
-            cos = np.sum(outward * readings[far, 3:], axis=1)
-            angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+        cos = np.sum(mesh.face_normals[triangle] * readings[:, 3:], axis=1)
+        face_angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+        # Off the surface, the outward direction is unambiguous: from the surface to the reading.
+        outside = (distance > 3e-4) & ~mesh.contains(readings[:, :3])
+        away = readings[outside, :3] - closest[outside]
+        cos = np.sum(away / np.linalg.norm(away, axis=1, keepdims=True) * readings[outside, 3:], axis=1)
+        gradient_angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
         np.testing.assert_allclose(np.linalg.norm(readings[:, 3:], axis=1), 1.0, atol=1e-5)
         count += n
-    distances, angles = np.concatenate(distances), np.concatenate(angles)
-    assert count > 200
+    distances, face_angles, gradient_angles = map(np.concatenate, (distances, face_angles, gradient_angles))
+    assert count > 200 and len(gradient_angles) > 100
     assert distances.max() < 2e-3, f"a reading {distances.max() * 1000:.2f} mm off the surface"
-    assert np.median(angles) < 5.0 and np.percentile(angles, 95) < 30.0 and angles.max() < 90.0
+    # Face normals of a scanned mesh are noisy and undefined on rims and edges: a loose bound on the tail.
+    assert np.median(face_angles) < 10.0 and np.percentile(face_angles, 90) < 35.0
+    assert np.median(gradient_angles) < 5.0 and gradient_angles.max() < 60.0  # never flipped
 
 
 def test_finger_never_penetrates(env):

@@ -1,0 +1,33 @@
+"""Many TactileRecognize-v0 envs at once: one process per env (the PhysX CPU backend allows one env per
+process), gymnasium's AsyncVectorEnv, same-step autoreset so ``final_obs``/``final_info`` are available."""
+from __future__ import annotations
+
+from typing import Callable
+
+import gymnasium as gym
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+
+def _env_thunk(env_id: str, kwargs: dict, wrap: Callable | None) -> Callable[[], gym.Env]:
+    def make() -> gym.Env:
+        import torch
+        from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+        import tandem3d_ms  # noqa: F401  (registers the env in the worker)
+
+        torch.set_num_threads(1)  # one core per worker process
+        env = CPUGymWrapper(gym.make(env_id, **kwargs))
+        return wrap(env) if wrap is not None else env
+
+    return make
+
+
+def make_vec_env(num_envs: int, env_id: str = "TactileRecognize-v0", asynchronous: bool = True,
+                 wrap: Callable | None = None, **kwargs) -> gym.vector.VectorEnv:
+    """`num_envs` envs in worker processes (or in this process with asynchronous=False)."""
+    if num_envs < 1:
+        raise ValueError(f"num_envs={num_envs!r}; expected a positive integer")
+    thunks = [_env_thunk(env_id, kwargs, wrap) for _ in range(num_envs)]
+    if asynchronous:
+        return AsyncVectorEnv(thunks, context="forkserver", autoreset_mode=AutoresetMode.SAME_STEP)
+    return SyncVectorEnv(thunks, autoreset_mode=AutoresetMode.SAME_STEP)
