@@ -241,3 +241,34 @@ def test_bad_kwargs_are_refused():
         gym.make("TactileRecognize-v0", num_envs=4)
     with pytest.raises(ValueError, match="collision"):
         gym.make("TactileRecognize-v0", collision="voxels")
+
+
+def test_mount_and_table_block_without_a_reading(env):
+    """Touches of the non-sensing mount and of the table stop the finger but give no reading."""
+    env.reset(seed=0, options={"object_name": "024_bowl"})
+    base = env.unwrapped
+    # Table: go down at a corner of the workspace, away from the object.
+    for action in [0] * 14 + [2] * 14:
+        env.step(action)
+    assert np.linalg.norm(base.object_pose[:2] - base.finger_pos[:2]) > 0.12
+    for _ in range(40):
+        obs, _, _, _, info = env.step(5)
+        if info["blocked"]:
+            break
+    assert info["touched_table"] and not info["touched_object"] and int(obs["num_readings"]) == 0
+    assert base.finger_pos[2] - base.table_shift < 0.0025  # stopped within a sub-step of the table
+    # Mount: lay the finger horizontal and lower it; where its upper end lands on the object first,
+    # the touch is on the mount.
+    mount_hits = readings = 0
+    for seed in range(40):
+        obs, info = env.reset(seed=seed)
+        for _ in range(6):  # pitch to horizontal (90 deg) about the apex, well above every object
+            obs, _, _, _, info = env.step(8)
+        for _ in range(25):  # descend: the mount end, 11 cm from the apex, may come down on the object
+            obs, _, _, _, info = env.step(5)
+            if info["blocked"]:
+                break
+        if info["touched_mount"]:
+            mount_hits += 1
+            readings += int(obs["new_reading"])
+    assert mount_hits > 0 and readings == 0

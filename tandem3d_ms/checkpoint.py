@@ -1,0 +1,63 @@
+"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)``, checked before use."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+FORMAT = "tandem3d-ms"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def save_checkpoint(path: str | Path, payload: dict) -> Path:
+    """Write `payload` (tensors, dicts, lists, numbers, strings) so that a crash never leaves a torn file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save({"format": FORMAT, "version": VERSION, **payload}, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def load_checkpoint(path: str | Path, require: tuple[str, ...] = ("discriminator",)) -> dict:
+    """The checkpoint's dict, or a CheckpointError saying what is wrong with the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist; expected a .pt file written by "
+                              "`tandem3d train` (shipped ones are in assets/checkpoints/)")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # truncated, corrupt, or not a torch file
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read ({type(error).__name__}: {error}); "
+                              "it is truncated or not a tandem3d-ms checkpoint") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint {str(path)!r} is not a tandem3d-ms checkpoint "
+                              f"(format {data.get('format') if isinstance(data, dict) else type(data).__name__!r})")
+    if data.get("version") != VERSION:
+        raise CheckpointError(f"checkpoint {str(path)!r} has version {data.get('version')!r}; expected {VERSION}")
+    missing = [key for key in require if key not in data]
+    if missing:
+        raise CheckpointError(f"checkpoint {str(path)!r} lacks {missing}; it holds {sorted(data)}")
+    return data
+
+
+def load_state(module: torch.nn.Module, state: dict, what: str, path: str | Path) -> None:
+    """load_state_dict with an error naming the checkpoint when the model does not match."""
+    try:
+        module.load_state_dict(state)
+    except RuntimeError as error:
+        raise CheckpointError(f"checkpoint {str(path)!r}: its {what} does not match this model "
+                              f"({str(error).splitlines()[0]})") from None

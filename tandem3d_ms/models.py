@@ -1,0 +1,155 @@
+"""TANDEM3D's networks in plain PyTorch: a compact PointNet++ encoder, the discriminator and the explorer.
+
+Clouds have variable length, so every function takes padded points ``(B, N, C)`` with a boolean mask
+``(B, N)``; padded rows never reach a max-pool or a sample, so they cannot change any output.
+
+PointNet++ (Qi et al., 2017) as in the paper: two set-abstraction modules (farthest-point sampling by a
+ratio, ball-query grouping by a radius, a shared-MLP PointNet layer) and a global set abstraction to a
+1,024-d feature.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+NUM_OBJECTS = 10
+
+
+def farthest_point_sample(xyz: torch.Tensor, mask: torch.Tensor, ratio: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices (B, M) of ceil(ratio * n) farthest points of each cloud, and their mask (B, M).
+
+    The first sample is the point farthest from the cloud's centroid (not "index 0"), so the chosen set
+    does not depend on the order of the points.
+    """
+    count = mask.sum(1)
+    wanted = torch.where(count > 0, torch.ceil(count * ratio).long().clamp(min=1), torch.zeros_like(count))
+    m = max(int(wanted.max()), 1)
+    batch = torch.arange(xyz.shape[0], device=xyz.device)
+    centroid = (xyz * mask[..., None]).sum(1) / count.clamp(min=1)[:, None]
+    far = torch.full_like(mask, False, dtype=torch.float32).masked_fill(~mask, -1.0)
+    distance = torch.where(mask, (xyz - centroid[:, None]).norm(dim=-1), far)
+    index = torch.zeros(xyz.shape[0], m, dtype=torch.long, device=xyz.device)
+    nearest = torch.where(mask, torch.full_like(distance, math.inf), torch.full_like(distance, -1.0))
+    current = distance.argmax(1)
+    for i in range(m):
+        index[:, i] = current
+        step = (xyz - xyz[batch, current][:, None]).norm(dim=-1)
+        nearest = torch.where(mask, torch.minimum(nearest, step), nearest)
+        current = nearest.argmax(1)
+    sample_mask = torch.arange(m, device=xyz.device)[None] < wanted[:, None]
+    return index, sample_mask
+
+
+def ball_group(xyz: torch.Tensor, mask: torch.Tensor, centres: torch.Tensor, radius: float,
+               k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each centre (B, M, 3): indices (B, M, k) of its nearest points within `radius`, and their mask."""
+    distance = torch.cdist(centres, xyz)  # (B, M, N)
+    distance = distance.masked_fill(~mask[:, None, :], math.inf)
+    k = min(k, xyz.shape[1])
+    nearest, index = distance.topk(k, dim=-1, largest=False)
+    return index, nearest <= radius
+
+
+def gather(points: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """points (B, N, C), index (B, ...) -> (B, ..., C)."""
+    batch = torch.arange(points.shape[0], device=points.device).view(-1, *([1] * (index.dim() - 1)))
+    return points[batch, index]
+
+
+def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
+    """Max over `dim` of the rows where mask is True (0 where no row is)."""
+    x = x.masked_fill(~mask.unsqueeze(-1), -math.inf)
+    out = x.max(dim).values
+    return torch.where(torch.isfinite(out), out, torch.zeros_like(out))
+
+
+def mlp(sizes: list[int], last_activation: bool = True) -> nn.Sequential:
+    layers = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if last_activation or i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class SetAbstraction(nn.Module):
+    """Sample centroids, group their neighbours, and encode each group with a shared MLP + max-pool."""
+
+    def __init__(self, ratio: float, radius: float, in_features: int, sizes: list[int], k: int = 32):
+        super().__init__()
+        self.ratio, self.radius, self.k = ratio, radius, k
+        self.pointnet = mlp([in_features + 3, *sizes])
+
+    def forward(self, xyz, features, mask):
+        index, centre_mask = farthest_point_sample(xyz, mask, self.ratio)
+        centres = gather(xyz, index)
+        group, group_mask = ball_group(xyz, mask, centres, self.radius, self.k)
+        local = torch.cat([gather(xyz, group) - centres[:, :, None], gather(features, group)], dim=-1)
+        encoded = masked_max(self.pointnet(local), group_mask & centre_mask[..., None], dim=2)
+        return centres, encoded, centre_mask
+
+
+class PointNet2(nn.Module):
+    """Points (B, N, 3 + F) with mask (B, N) -> a 1,024-d feature per cloud."""
+
+    def __init__(self, in_features: int, radii: tuple[float, float] = (0.05, 0.10), out_features: int = 1024):
+        super().__init__()
+        self.sa1 = SetAbstraction(0.5, radii[0], in_features, [64, 64, 128])
+        self.sa2 = SetAbstraction(0.25, radii[1], 128, [128, 128, 256])
+        self.global_sa = mlp([256 + 3, 256, 512, out_features])
+        self.out_features = out_features
+
+    def forward(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        xyz, features = points[..., :3], points[..., 3:]
+        xyz, features, mask = self.sa1(xyz, features, mask)
+        xyz, features, mask = self.sa2(xyz, features, mask)
+        return masked_max(self.global_sa(torch.cat([xyz, features], dim=-1)), mask, dim=1)
+
+
+class Discriminator(nn.Module):
+    """Readings (B, N, 6: position, normal) -> logits over the objects; no readings -> uniform."""
+
+    def __init__(self, num_objects: int = NUM_OBJECTS):
+        super().__init__()
+        self.encoder = PointNet2(in_features=3)
+        self.head = mlp([1024, 512, 256, num_objects], last_activation=False)
+        self.num_objects = num_objects
+
+    def forward(self, readings: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        logits = self.head(self.encoder(readings, mask))
+        return torch.where(mask.any(1, keepdim=True), logits, torch.zeros_like(logits))
+
+    @torch.no_grad()
+    def predict(self, readings: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(probabilities (B, K), prediction (B,), confidence (B,))."""
+        probs = self(readings, mask).softmax(-1)
+        confidence, prediction = probs.max(-1)
+        return probs, prediction, confidence
+
+
+class Explorer(nn.Module):
+    """Readings plus one point for the finger (tip, axis in the normal slot), with a flag bit (7-d points),
+    through its own PointNet++ to an actor (12 logits) and a critic."""
+
+    def __init__(self, num_actions: int = 12):
+        super().__init__()
+        self.encoder = PointNet2(in_features=4)
+        self.actor = mlp([1024, 256, 128, num_actions], last_activation=False)
+        self.critic = mlp([1024, 256, 128, 1], last_activation=False)
+        nn.init.orthogonal_(self.actor[-1].weight, 0.01)  # near-uniform first policy (CleanRL)
+        nn.init.zeros_(self.actor[-1].bias)
+
+    def forward(self, points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        feature = self.encoder(points, mask)
+        return self.actor(feature), self.critic(feature).squeeze(-1)
+
+
+def explorer_points(readings: torch.Tensor, mask: torch.Tensor, tip_pos: torch.Tensor,
+                    tip_axis: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, N, 6) readings + finger -> (B, N + 1, 7) explorer points (flag 1 marks the finger) and mask."""
+    flags = torch.zeros(*readings.shape[:2], 1, dtype=readings.dtype, device=readings.device)
+    finger = torch.cat([tip_pos, tip_axis, torch.ones_like(tip_pos[:, :1])], dim=-1)[:, None]
+    points = torch.cat([finger, torch.cat([readings, flags], dim=-1)], dim=1)
+    return points, torch.cat([torch.ones_like(mask[:, :1]), mask], dim=1)

@@ -1,0 +1,350 @@
+"""PPO co-training of the TANDEM3D explorer and discriminator (CleanRL's ppo.py structure).
+
+Each iteration: ``num_envs`` worker processes run ``num_steps`` steps of the recognition episode (the
+discriminator inside each worker ends episodes at its confidence threshold); the explorer is updated by
+PPO on that rollout, the discriminator on labelled clouds the explorer collected (paper, Method C), and
+its new weights go to the workers.
+
+Additions over the paper's recipe, each a switch (``--paper`` turns them all off):
+  --warm-start-steps   discriminator pre-training on synthetic touches sampled from the meshes
+  --synthetic-fraction share of synthetic clouds in each later discriminator batch
+  --touch-reward       reward for a step that produced a true reading (the paper's reward stays the objective)
+
+usage: python -m tandem3d_ms.train.ppo --noise low --total-timesteps 200000 --out runs/low
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional
+
+import numpy as np
+import torch
+import tyro
+from torch import nn
+
+from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
+from tandem3d_ms.models import Discriminator, Explorer
+from tandem3d_ms.noise import make_noise
+from tandem3d_ms.recognition import DEFAULT_THRESHOLD, RecognitionWrapper, explorer_batch, readings_batch
+
+
+@dataclass
+class Args:
+    out: Path = Path("runs/tandem3d")
+    """run folder: checkpoints (latest.pt), progress.csv, tensorboard events"""
+    noise: Literal["none", "low", "high"] = "low"
+    seed: int = 0
+    num_envs: int = 2
+    """worker processes (one env each)"""
+    num_steps: int = 128
+    """rollout steps per env and iteration"""
+    total_timesteps: int = 100_000
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    num_minibatches: int = 4
+    update_epochs: int = 2
+    clip_coef: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    threshold: float = DEFAULT_THRESHOLD
+    """discriminator confidence that ends an episode"""
+    max_points: int = 64
+    """most recent readings the networks read"""
+    max_episode_steps: int = 2000
+    disc_learning_rate: float = 3e-4
+    disc_updates: int = 8
+    """discriminator gradient steps per iteration"""
+    disc_batch: int = 64
+    disc_buffer: int = 4000
+    """labelled clouds kept from the explorer's episodes"""
+    warm_start_steps: int = 400
+    """synthetic pre-training steps of the discriminator (0: the paper's recipe)"""
+    synthetic_fraction: float = 0.25
+    """share of synthetic clouds in later discriminator batches (0: the paper's recipe)"""
+    touch_reward: float = 0.02
+    """reward for a step with a new true reading (0: the paper's recipe)"""
+    paper: bool = False
+    """the published recipe: no warm start, no synthetic data, no touch reward"""
+    checkpoint_every: int = 5
+    """iterations between checkpoints"""
+    resume: bool = False
+    """continue from <out>/latest.pt"""
+    device: str = "cpu"
+    object_dir: Optional[str] = None
+    tensorboard: bool = True
+
+
+def make_envs(args: Args, noise: str, seed: int):
+    from tandem3d_ms.vector import make_vec_env
+
+    threshold, max_points = args.threshold, args.max_points
+    return make_vec_env(args.num_envs, wrap=lambda env: RecognitionWrapper(env, Discriminator(), threshold, max_points),
+                        noise=noise, object_dir=args.object_dir, max_episode_steps=args.max_episode_steps)
+
+
+def gae(rewards, values, dones, next_value, next_done, gamma, lam):
+    """Generalised advantage estimation over a rollout (T, E); returns (advantages, returns)."""
+    steps = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    last = torch.zeros_like(next_value)
+    for t in reversed(range(steps)):
+        if t == steps - 1:
+            not_done, following = 1.0 - next_done, next_value
+        else:
+            not_done, following = 1.0 - dones[t + 1], values[t + 1]
+        delta = rewards[t] + gamma * following * not_done - values[t]
+        last = delta + gamma * lam * not_done * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+def ppo_loss(new_logprob, old_logprob, advantages, new_value, returns, entropy, clip_coef, ent_coef, vf_coef):
+    """Clipped PPO objective (CleanRL): (total, policy, value, entropy) losses."""
+    ratio = (new_logprob - old_logprob).exp()
+    policy = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef)).mean()
+    value = 0.5 * ((new_value - returns) ** 2).mean()
+    entropy = entropy.mean()
+    return policy - ent_coef * entropy + vf_coef * value, policy, value, entropy
+
+
+class CloudBuffer:
+    """Labelled clouds (most recent `capacity`), padded to `width` points."""
+
+    def __init__(self, capacity: int, width: int):
+        self.clouds = torch.zeros(capacity, width, 6)
+        self.mask = torch.zeros(capacity, width, dtype=torch.bool)
+        self.labels = torch.zeros(capacity, dtype=torch.long)
+        self.size = self.cursor = 0
+
+    def add(self, clouds, mask, labels):
+        for cloud, m, label in zip(clouds, mask, labels):
+            width = min(cloud.shape[0], self.clouds.shape[1])
+            self.clouds[self.cursor].zero_()
+            self.mask[self.cursor].zero_()
+            self.clouds[self.cursor, :width], self.mask[self.cursor, :width] = cloud[:width], m[:width]
+            self.labels[self.cursor] = int(label)
+            self.cursor = (self.cursor + 1) % len(self.labels)
+            self.size = min(self.size + 1, len(self.labels))
+
+    def sample(self, generator, n):
+        index = torch.randint(self.size, (n,), generator=generator)
+        return self.clouds[index], self.mask[index], self.labels[index]
+
+    def state(self):
+        return dict(clouds=self.clouds[:self.size].clone(), mask=self.mask[:self.size].clone(),
+                    labels=self.labels[:self.size].clone(), cursor=self.cursor)
+
+    def load(self, state):
+        n = len(state["labels"])
+        self.clouds[:n], self.mask[:n], self.labels[:n] = state["clouds"], state["mask"], state["labels"]
+        self.size, self.cursor = n, int(state["cursor"])
+
+
+def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[float, float]:
+    logits = discriminator(clouds, mask)
+    loss = nn.functional.cross_entropy(logits, labels)
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return float(loss.detach()), float((logits.argmax(-1) == labels).float().mean())
+
+
+def train(args: Args) -> Path:
+    if args.paper:
+        args = dataclasses.replace(args, warm_start_steps=0, synthetic_fraction=0.0, touch_reward=0.0)
+    args.out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    generator = torch.Generator().manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    batch_size = args.num_envs * args.num_steps
+    minibatch = batch_size // args.num_minibatches
+    iterations = max(1, args.total_timesteps // batch_size)
+    width = args.max_points + 1
+
+    explorer, discriminator = Explorer(), Discriminator()
+    optimizer = torch.optim.Adam(explorer.parameters(), lr=args.learning_rate, eps=1e-5)
+    disc_optimizer = torch.optim.Adam(discriminator.parameters(), lr=args.disc_learning_rate)
+    buffer = CloudBuffer(args.disc_buffer, args.max_points)
+    start_iteration, global_step, elapsed, history = 1, 0, 0.0, []
+    checkpoint_path = args.out / "latest.pt"
+    sampler = None
+    if args.warm_start_steps > 0 or args.synthetic_fraction > 0:
+        from tandem3d_ms.objects import YCB10, resolve_objects
+        from tandem3d_ms.synthetic import TouchSampler
+
+        sampler = TouchSampler([a.surface for a in resolve_objects(YCB10, args.object_dir)], seed=args.seed)
+    noise_model = make_noise(args.noise)
+
+    if args.resume and checkpoint_path.is_file():
+        data = load_checkpoint(checkpoint_path, require=("explorer", "discriminator", "optimizer", "iteration"))
+        load_state(explorer, data["explorer"], "explorer", checkpoint_path)
+        load_state(discriminator, data["discriminator"], "discriminator", checkpoint_path)
+        optimizer.load_state_dict(data["optimizer"])
+        disc_optimizer.load_state_dict(data["disc_optimizer"])
+        buffer.load(data["buffer"])
+        generator.set_state(data["generator"])
+        torch.set_rng_state(data["torch_rng"])
+        rng = np.random.default_rng(int(data["numpy_seed"]))
+        start_iteration, global_step = int(data["iteration"]) + 1, int(data["global_step"])
+        elapsed, history = float(data["elapsed"]), list(json.loads(data["history"]))
+        print(f"resumed from {checkpoint_path} at iteration {start_iteration - 1}, step {global_step}")
+    elif sampler is not None and args.warm_start_steps > 0:
+        start = time.perf_counter()
+        for step in range(args.warm_start_steps):
+            clouds, mask, labels = sampler.sample(rng, args.disc_batch, noise_model, max_points=args.max_points)
+            loss, accuracy = discriminator_step(discriminator, disc_optimizer, torch.from_numpy(clouds),
+                                                torch.from_numpy(mask), torch.from_numpy(labels))
+            if step % 50 == 0 or step == args.warm_start_steps - 1:
+                print(f"warm start {step + 1}/{args.warm_start_steps}: loss {loss:.3f}, accuracy {accuracy:.2f}")
+        elapsed += time.perf_counter() - start
+
+    envs = make_envs(args, args.noise, args.seed)
+    envs.call("set_discriminator_state", discriminator.state_dict())
+    obs, _ = envs.reset(seed=[args.seed * 1000 + start_iteration * 100 + i for i in range(args.num_envs)])
+    next_done = torch.zeros(args.num_envs)
+    points_buf = torch.zeros(args.num_steps, args.num_envs, width, 7)
+    mask_buf = torch.zeros(args.num_steps, args.num_envs, width, dtype=torch.bool)
+    actions = torch.zeros(args.num_steps, args.num_envs, dtype=torch.long)
+    logprobs, rewards, dones, values = (torch.zeros(args.num_steps, args.num_envs) for _ in range(4))
+    writer = None
+    if args.tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(args.out / "tensorboard"))
+    csv_path = args.out / "progress.csv"
+    fields = ["iteration", "global_step", "wall_time", "steps_per_s", "episodes", "success_rate", "episode_length",
+              "episode_points", "disc_accuracy", "disc_loss", "policy_loss", "value_loss", "entropy"]
+    if not csv_path.is_file() or not args.resume:
+        with open(csv_path, "w", newline="") as f:
+            csv.writer(f).writerow(fields)
+    from tqdm import tqdm
+
+    bar = tqdm(total=iterations * batch_size, initial=(start_iteration - 1) * batch_size, unit="step",
+               dynamic_ncols=True)
+    sim_time = net_time = 0.0
+    for iteration in range(start_iteration, iterations + 1):
+        start = time.perf_counter()
+        episodes = []
+        for step in range(args.num_steps):
+            t0 = time.perf_counter()
+            points, mask = explorer_batch(obs, args.max_points, width=args.max_points)
+            points_buf[step], mask_buf[step], dones[step] = points, mask, next_done
+            with torch.no_grad():
+                logits, value = explorer(points, mask)
+            dist = torch.distributions.Categorical(logits=logits)
+            action = dist.sample()
+            actions[step], logprobs[step], values[step] = action, dist.log_prob(action), value
+            t1 = time.perf_counter()
+            obs, reward, terminated, truncated, info = envs.step(action.numpy())
+            t2 = time.perf_counter()
+            sim_time, net_time = sim_time + (t2 - t1), net_time + (t1 - t0)
+            done = np.logical_or(terminated, truncated)
+            shaped = reward + args.touch_reward * (np.asarray(info["touched_object"]) & ~np.asarray(info["fake_reading"]))
+            rewards[step] = torch.as_tensor(shaped, dtype=torch.float32)
+            next_done = torch.as_tensor(done, dtype=torch.float32)
+            # Labelled clouds for the discriminator: the cloud after this step, with its object.
+            final = info.get("final_info", {})
+            step_obs = {k: np.array(v) for k, v in obs.items()}
+            labels = np.asarray(info["object_id"]).copy()
+            for i in np.flatnonzero(done):
+                for key in ("readings", "num_readings"):
+                    step_obs[key][i] = info["final_obs"][i][key]
+                labels[i] = final["object_id"][i]
+                episodes.append(dict(success=bool(final["success"][i]), length=int(final["count_steps"][i]),
+                                     points=int(final["num_readings"][i])))
+            fresh = np.flatnonzero((np.asarray(step_obs["num_readings"]) > 0)
+                                   & (np.asarray(info["touched_object"]) | done))
+            if len(fresh):
+                clouds, cloud_mask = readings_batch(step_obs["readings"][fresh], step_obs["num_readings"][fresh],
+                                                    args.max_points)
+                buffer.add(clouds, cloud_mask, labels[fresh])
+        global_step += batch_size
+
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            next_points, next_mask = explorer_batch(obs, args.max_points, width=args.max_points)
+            next_value = explorer(next_points, next_mask)[1]
+        advantages, returns = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
+        flat = lambda x: x.reshape(batch_size, *x.shape[2:])
+        b_points, b_mask, b_actions = flat(points_buf), flat(mask_buf), flat(actions)
+        b_logprobs, b_advantages, b_returns = flat(logprobs), flat(advantages), flat(returns)
+        for _ in range(args.update_epochs):
+            order = torch.randperm(batch_size, generator=generator)
+            for begin in range(0, batch_size, minibatch):
+                index = order[begin:begin + minibatch]
+                logits, value = explorer(b_points[index], b_mask[index])
+                dist = torch.distributions.Categorical(logits=logits)
+                adv = b_advantages[index]
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                loss, policy_loss, value_loss, entropy = ppo_loss(
+                    dist.log_prob(b_actions[index]), b_logprobs[index], adv, value, b_returns[index], dist.entropy(),
+                    args.clip_coef, args.ent_coef, args.vf_coef)
+                optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
+                optimizer.step()
+        disc_loss = disc_accuracy = float("nan")
+        if buffer.size > 0:
+            n_synthetic = int(round(args.disc_batch * args.synthetic_fraction)) if sampler is not None else 0
+            stats = []
+            for _ in range(args.disc_updates):
+                clouds, mask, labels = buffer.sample(generator, args.disc_batch - n_synthetic)
+                if n_synthetic:
+                    s_clouds, s_mask, s_labels = sampler.sample(rng, n_synthetic, noise_model, max_points=args.max_points)
+                    clouds = torch.cat([clouds, torch.from_numpy(s_clouds)])
+                    mask = torch.cat([mask, torch.from_numpy(s_mask)])
+                    labels = torch.cat([labels, torch.from_numpy(s_labels)])
+                stats.append(discriminator_step(discriminator, disc_optimizer, clouds, mask, labels))
+            disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0))
+        envs.call("set_discriminator_state", discriminator.state_dict())
+        net_time += time.perf_counter() - t0
+        elapsed += time.perf_counter() - start
+
+        row = dict(iteration=iteration, global_step=global_step, wall_time=round(elapsed, 1),
+                   steps_per_s=round(batch_size / (time.perf_counter() - start), 1), episodes=len(episodes),
+                   success_rate=np.mean([e["success"] for e in episodes]) if episodes else float("nan"),
+                   episode_length=np.mean([e["length"] for e in episodes]) if episodes else float("nan"),
+                   episode_points=np.mean([e["points"] for e in episodes]) if episodes else float("nan"),
+                   disc_accuracy=disc_accuracy, disc_loss=disc_loss, policy_loss=float(policy_loss),
+                   value_loss=float(value_loss), entropy=float(entropy))
+        history.append({k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in row.items()})
+        with open(csv_path, "a", newline="") as f:
+            csv.writer(f).writerow([row[k] for k in fields])
+        if writer is not None:
+            for key, value in row.items():
+                if key not in ("iteration", "global_step"):
+                    writer.add_scalar(f"train/{key}", value, global_step)
+        bar.update(batch_size)
+        bar.set_postfix(success=f"{row['success_rate']:.2f}", length=f"{row['episode_length']:.0f}",
+                        disc=f"{disc_accuracy:.2f}", sim=f"{sim_time / max(sim_time + net_time, 1e-9):.0%}")
+        if iteration % args.checkpoint_every == 0 or iteration == iterations:
+            numpy_seed = int(rng.integers(2**31))
+            rng = np.random.default_rng(numpy_seed)  # a resumed run continues from the same numpy state
+            save_checkpoint(checkpoint_path, dict(
+                explorer=explorer.state_dict(), discriminator=discriminator.state_dict(),
+                optimizer=optimizer.state_dict(), disc_optimizer=disc_optimizer.state_dict(), buffer=buffer.state(),
+                generator=generator.get_state(), torch_rng=torch.get_rng_state(),
+                numpy_seed=numpy_seed, iteration=iteration, global_step=global_step, elapsed=elapsed,
+                history=json.dumps(history), args=json.dumps({k: str(v) for k, v in vars(args).items()}),
+                noise=args.noise, threshold=args.threshold, max_points=args.max_points))
+    bar.close()
+    envs.close()
+    if writer is not None:
+        writer.close()
+    print(f"done: {global_step} env steps in {elapsed:.0f} s; checkpoint {checkpoint_path}")
+    return checkpoint_path
+
+
+def main():
+    train(tyro.cli(Args))
+
+
+if __name__ == "__main__":  # worker processes and CoACD start processes: keep the entry point guarded
+    main()
