@@ -1,4 +1,4 @@
-"""The ``tandem3d`` command: ``tandem3d prepare-assets``, ``tandem3d demo``, ... (``tandem3d --help``)."""
+"""The ``tandem3d`` command: ``prepare-assets``, ``demo``, ``train``, ``eval``, ``render`` (``tandem3d --help``)."""
 from __future__ import annotations
 
 import json
@@ -118,10 +118,120 @@ def demo(args: Demo) -> dict:
     return summary
 
 
+@dataclass
+class Eval:
+    """Evaluate a checkpoint: the paper's Table I row, per-object accuracy and confusion matrix."""
+
+    checkpoint: Path = Path("assets/checkpoints/tandem3d_low.pt")
+    noise: Literal["none", "low", "high"] = "low"
+    episodes: int = 1000
+    seed: int = 0
+    json: Optional[Path] = None
+    """write the summary here"""
+    num_envs: Optional[int] = None
+    """worker processes (default: one per core)"""
+    contact_prob: Optional[float] = None
+    """override the preset's contact noise (probability per step)"""
+    localization_mean: Optional[float] = None
+    """override the preset's localisation noise (metres)"""
+    greedy: bool = False
+    """argmax actions instead of sampling the policy"""
+    max_episode_steps: int = 2000
+    object_dir: Optional[str] = None
+
+
+@dataclass
+class Render:
+    """Videos of a checkpoint's episodes (readings as markers, prediction and confidence on the frame)
+    and a PNG of each episode's readings and normals at termination."""
+
+    checkpoint: Path = Path("assets/checkpoints/tandem3d_low.pt")
+    episodes: int = 2
+    out: Path = Path("results/render")
+    noise: Literal["none", "low", "high"] = "low"
+    seed: int = 0
+    max_steps: int = 300
+    """frames per video at most"""
+    object_dir: Optional[str] = None
+
+
+def run_eval(args: Eval) -> dict:
+    from tandem3d_ms.evaluate import evaluate, print_summary, write_json
+
+    extra = {k: v for k, v in (("contact_prob", args.contact_prob), ("localization_mean", args.localization_mean))
+             if v is not None}
+    summary = evaluate(args.checkpoint, noise=args.noise, episodes=args.episodes, seed=args.seed,
+                       num_envs=args.num_envs, object_dir=args.object_dir, greedy=args.greedy,
+                       max_episode_steps=args.max_episode_steps, **extra)
+    print_summary(summary)
+    if args.json is not None:
+        print(f"wrote {write_json(summary, args.json)}")
+    return summary
+
+
+def render(args: Render) -> list[Path]:
+    import cv2
+    import gymnasium as gym
+    import imageio.v3 as iio
+    import torch
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    import tandem3d_ms  # noqa: F401
+    from tandem3d_ms.evaluate import load_agent
+    from tandem3d_ms.recognition import RecognitionWrapper, explorer_batch
+    from tandem3d_ms.viz import save_readings_png
+
+    explorer, discriminator, data = load_agent(args.checkpoint)
+    max_points = int(data.get("max_points", 128))
+    env = RecognitionWrapper(CPUGymWrapper(gym.make("TactileRecognize-v0", noise=args.noise, render_mode="rgb_array",
+                                                    object_dir=args.object_dir)),
+                             discriminator, float(data.get("threshold", 0.98)), max_points)
+    base = env.unwrapped
+    generator = torch.Generator().manual_seed(args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for episode in range(args.episodes):
+        obs, info = env.reset(seed=args.seed + episode)
+        frames = []
+        for step in range(args.max_steps):
+            frame = np.ascontiguousarray(env.render())
+            guess = base.object_names[info["prediction"]]
+            for line, text in enumerate([f"true: {base.object_name}", f"prediction: {guess} ({info['confidence']:.2f})",
+                                         f"step {step}, readings {int(obs['num_readings'])}"]):
+                cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (20, 20, 20), 2)
+                cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
+            frames.append(frame)
+            points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, max_points)
+            with torch.no_grad():
+                logits, _ = explorer(points, mask)
+            action = int(torch.multinomial(logits[0].softmax(-1), 1, generator=generator))
+            obs, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+        frames.append(np.ascontiguousarray(env.render()))
+        name = f"episode_{episode:03d}_{base.object_name}"
+        video = args.out / f"{name}.mp4"
+        iio.imwrite(video, np.stack(frames), fps=10)
+        count = min(int(obs["num_readings"]), obs["readings"].shape[0])
+        verdict = "correct" if info.get("success") else "wrong"
+        png = save_readings_png(args.out / f"{name}.png", obs["readings"][:count], base.object_assets[base.object_id].surface,
+                                info["object_pose"], title=f"{base.object_name}: predicted {base.object_names[info['prediction']]} "
+                                f"({info['confidence']:.2f}, {verdict}), {count} readings")
+        written += [video, png]
+        print(f"{video}  {png}")
+    env.close()
+    return written
+
+
 def main() -> None:
+    from tandem3d_ms.train.ppo import Args as Train, train
+
     commands = {
         "prepare-assets": (PrepareAssets, prepare_assets),
         "demo": (Demo, demo),
+        "train": (Train, train),
+        "eval": (Eval, run_eval),
+        "render": (Render, render),
     }
     args = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in commands.items()},
                                                  prog="tandem3d")

@@ -94,15 +94,19 @@ class SetAbstraction(nn.Module):
 class PointNet2(nn.Module):
     """Points (B, N, 3 + F) with mask (B, N) -> a 1,024-d feature per cloud."""
 
-    def __init__(self, in_features: int, radii: tuple[float, float] = (0.05, 0.10), out_features: int = 1024):
+    def __init__(self, in_features: int, radii: tuple[float, float] = (0.05, 0.10), out_features: int = 1024,
+                 scale: float = 10.0):
         super().__init__()
-        self.sa1 = SetAbstraction(0.5, radii[0], in_features, [64, 64, 128])
-        self.sa2 = SetAbstraction(0.25, radii[1], 128, [128, 128, 256])
+        # Positions are read in units of 1 / scale metres (10 cm): centimetre-sized inputs to unnormalised
+        # MLPs train slowly.
+        self.scale = scale
+        self.sa1 = SetAbstraction(0.5, radii[0] * scale, in_features, [64, 64, 128])
+        self.sa2 = SetAbstraction(0.25, radii[1] * scale, 128, [128, 128, 256])
         self.global_sa = mlp([256 + 3, 256, 512, out_features])
         self.out_features = out_features
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        xyz, features = points[..., :3], points[..., 3:]
+        xyz, features = points[..., :3] * self.scale, points[..., 3:]
         xyz, features, mask = self.sa1(xyz, features, mask)
         xyz, features, mask = self.sa2(xyz, features, mask)
         return masked_max(self.global_sa(torch.cat([xyz, features], dim=-1)), mask, dim=1)
@@ -118,7 +122,12 @@ class Discriminator(nn.Module):
         self.num_objects = num_objects
 
     def forward(self, readings: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        logits = self.head(self.encoder(readings, mask))
+        # Where the object stands in x-y is random and says nothing about which object it is: read the
+        # cloud relative to its x-y centroid (height stays: it tells objects apart).
+        centroid = (readings[..., :2] * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp(min=1)
+        offset = torch.zeros_like(readings[:, :1])
+        offset[..., :2] = centroid[:, None]
+        logits = self.head(self.encoder(readings - offset, mask))
         return torch.where(mask.any(1, keepdim=True), logits, torch.zeros_like(logits))
 
     @torch.no_grad()

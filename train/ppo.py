@@ -58,7 +58,7 @@ class Args:
     max_points: int = 64
     """most recent readings the networks read"""
     max_episode_steps: int = 2000
-    disc_learning_rate: float = 3e-4
+    disc_learning_rate: float = 1e-3
     disc_updates: int = 8
     """discriminator gradient steps per iteration"""
     disc_batch: int = 64
