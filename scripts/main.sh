@@ -1,13 +1,35 @@
 #!/usr/bin/env bash
-# The main job, end to end: install, get the object meshes, run TactileRecognize-v0 episodes,
-# print the results table and write a video and a picture of the readings under results/.
+# The main job, end to end: install, get the object meshes, evaluate the shipped TANDEM3D checkpoints
+# (low and high noise), print the results table, and write results/ (JSON, table, video, pictures).
+# EPISODES (default 100) sets the evaluation size; docs/results.md holds the 1,000-episode numbers.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 PY="${PYTHON:-python3}"
+EPISODES="${EPISODES:-100}"
 if [ -z "${TANDEM3D_OBJECT_DIR:-}" ]; then
   echo "== YCB objects: ManiSkill's download (set TANDEM3D_OBJECT_DIR to use a folder of meshes instead)"
   "$PY" -m mani_skill.utils.download_asset ycb -y
 fi
 "$PY" -m tandem3d_ms.cli prepare-assets
-"$PY" -m tandem3d_ms.cli demo --out results/demo "$@"
+mkdir -p results
+for noise in low high; do
+  echo "== TANDEM3D, trained and evaluated under $noise noise, $EPISODES episodes"
+  "$PY" -m tandem3d_ms.cli eval --checkpoint "assets/checkpoints/tandem3d_$noise.pt" --noise "$noise" \
+    --episodes "$EPISODES" --json "results/tandem3d_$noise.json"
+done
+"$PY" -m tandem3d_ms.cli render --checkpoint assets/checkpoints/tandem3d_low.pt --noise low --episodes 1 \
+  --out results/render
+"$PY" - <<'PYEOF'
+import json
+rows = ["| method | noise | episodes | #actions | #points | success rate |", "|---|---|---|---|---|---|"]
+for noise in ("low", "high"):
+    s = json.load(open(f"results/tandem3d_{noise}.json"))
+    rows.append(f"| TANDEM3D (tandem3d-ms) | {noise} | {s['episodes']} | {s['actions_mean']:.1f} +- {s['actions_std']:.1f} "
+                f"| {s['points_mean']:.2f} +- {s['points_std']:.2f} | {s['success_rate']:.3f} |")
+rows += ["| TANDEM3D (paper, Table I) | low | 1000 | 45.73 +- 96.88 | 9.42 +- 9.83 | 0.98 |",
+         "| TANDEM3D (paper, Table I) | high | 1000 | 43.02 +- 71.08 | 9.81 +- 10.61 | 0.93 |"]
+open("results/table.md", "w").write("\n".join(rows) + "\n")
+print("\n".join(rows))
+print("\nresults/table.md, results/tandem3d_{low,high}.json, results/render/*.mp4 and *.png")
+PYEOF

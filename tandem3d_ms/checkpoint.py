@@ -61,3 +61,13 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | Path
     except RuntimeError as error:
         raise CheckpointError(f"checkpoint {str(path)!r}: its {what} does not match this model "
                               f"({str(error).splitlines()[0]})") from None
+
+
+WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "iteration", "global_step",
+               "elapsed", "args", "history")
+
+
+def export_weights(source: str | Path, target: str | Path) -> Path:
+    """A shippable checkpoint: the networks and the run's record, without optimiser state or data buffers."""
+    data = load_checkpoint(source, require=("explorer", "discriminator"))
+    return save_checkpoint(target, {k: data[k] for k in WEIGHT_KEYS if k in data})

@@ -223,6 +223,24 @@ def render(args: Render) -> list[Path]:
     return written
 
 
+@dataclass
+class Export:
+    """Strip a training checkpoint to what evaluation needs (networks and the run's record)."""
+
+    source: tyro.conf.Positional[Path]
+    """training checkpoint (e.g. runs/low/latest.pt)"""
+    target: tyro.conf.Positional[Path]
+    """where to write the weights-only checkpoint"""
+
+
+def export(args: Export) -> Path:
+    from tandem3d_ms.checkpoint import export_weights
+
+    path = export_weights(args.source, args.target)
+    print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
+    return path
+
+
 def main() -> None:
     from tandem3d_ms.train.ppo import Args as Train, train
 
@@ -232,6 +250,7 @@ def main() -> None:
         "train": (Train, train),
         "eval": (Eval, run_eval),
         "render": (Render, render),
+        "export": (Export, export),
     }
     args = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in commands.items()},
                                                  prog="tandem3d")

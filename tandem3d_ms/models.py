@@ -65,6 +65,12 @@ def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.where(torch.isfinite(out), out, torch.zeros_like(out))
 
 
+def trim(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Drop the padding columns no cloud of the batch uses (clouds are packed at the front)."""
+    width = max(1, int(mask.sum(1).max()))
+    return points[:, :width], mask[:, :width]
+
+
 def mlp(sizes: list[int], last_activation: bool = True) -> nn.Sequential:
     layers = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -77,7 +83,7 @@ def mlp(sizes: list[int], last_activation: bool = True) -> nn.Sequential:
 class SetAbstraction(nn.Module):
     """Sample centroids, group their neighbours, and encode each group with a shared MLP + max-pool."""
 
-    def __init__(self, ratio: float, radius: float, in_features: int, sizes: list[int], k: int = 32):
+    def __init__(self, ratio: float, radius: float, in_features: int, sizes: list[int], k: int = 16):
         super().__init__()
         self.ratio, self.radius, self.k = ratio, radius, k
         self.pointnet = mlp([in_features + 3, *sizes])

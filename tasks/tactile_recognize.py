@@ -249,7 +249,9 @@ class TactileRecognizeEnv(BaseEnv):
 
     # ------------------------------------------------------------------ episodes
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        self._rng = np.random.default_rng(int(self._episode_seed[0]))
+        # ManiSkill's episode RNG is re-seeded by reset(seed=...) and runs on across unseeded resets, so
+        # seeds reproduce episodes and autoresets still differ; a Generator drawn from it serves this episode.
+        self._rng = np.random.default_rng(int(self._batched_episode_rng[0].randint(2**31)))
         self.object_id = self._choose_object(options)
         self.object_name = self.object_names[self.object_id]
         self.table_shift = float(self._rng.uniform(-TABLE_SHIFT, TABLE_SHIFT))

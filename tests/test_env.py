@@ -205,6 +205,18 @@ def test_a_seed_reproduces_an_episode_exactly():
     assert not np.array_equal(first[2], other[2])
 
 
+def test_unseeded_resets_give_new_episodes_and_a_seed_replays_them(env):
+    def poses(first_seed):
+        env.reset(seed=first_seed)
+        return [env.reset()[1]["object_pose"].copy() for _ in range(12)]
+
+    a, b = poses(5), poses(5)
+    np.testing.assert_array_equal(np.stack(a), np.stack(b))
+    assert len({tuple(np.round(p, 6)) for p in a}) == 12  # every autoreset is a new episode
+    ids = {int(env.reset()[1]["object_id"]) for _ in range(40)}
+    assert len(ids) >= 6
+
+
 def test_fast_path_check_equals_dense_substepping():
     """Skipping provably free sub-poses changes nothing: same poses, contacts and readings on >= 3,000 moves."""
     fast, dense = make_env(path_check="fast"), make_env(path_check="dense")

@@ -28,13 +28,15 @@ import tyro
 from torch import nn
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
-from tandem3d_ms.models import Discriminator, Explorer
+from tandem3d_ms.models import Discriminator, Explorer, trim
 from tandem3d_ms.noise import make_noise
 from tandem3d_ms.recognition import DEFAULT_THRESHOLD, RecognitionWrapper, explorer_batch, readings_batch
 
 
 @dataclass
 class Args:
+    """Co-train the TANDEM3D explorer (PPO) and discriminator; checkpoints and logs go to --out."""
+
     out: Path = Path("runs/tandem3d")
     """run folder: checkpoints (latest.pt), progress.csv, tensorboard events"""
     noise: Literal["none", "low", "high"] = "low"
@@ -148,7 +150,7 @@ class CloudBuffer:
 
 
 def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[float, float]:
-    logits = discriminator(clouds, mask)
+    logits = discriminator(*trim(clouds, mask))
     loss = nn.functional.cross_entropy(logits, labels)
     optimizer.zero_grad()
     loss.backward()
@@ -219,8 +221,8 @@ def train(args: Args) -> Path:
 
         writer = SummaryWriter(str(args.out / "tensorboard"))
     csv_path = args.out / "progress.csv"
-    fields = ["iteration", "global_step", "wall_time", "steps_per_s", "episodes", "success_rate", "episode_length",
-              "episode_points", "disc_accuracy", "disc_loss", "policy_loss", "value_loss", "entropy"]
+    fields = ["iteration", "global_step", "wall_time", "steps_per_s", "sim_fraction", "episodes", "success_rate",
+              "episode_length", "episode_points", "disc_accuracy", "disc_loss", "policy_loss", "value_loss", "entropy"]
     if not csv_path.is_file() or not args.resume:
         with open(csv_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
@@ -228,9 +230,9 @@ def train(args: Args) -> Path:
 
     bar = tqdm(total=iterations * batch_size, initial=(start_iteration - 1) * batch_size, unit="step",
                dynamic_ncols=True)
-    sim_time = net_time = 0.0
     for iteration in range(start_iteration, iterations + 1):
         start = time.perf_counter()
+        sim_time = net_time = 0.0  # this iteration's time in env steps and in networks (inference, updates)
         episodes = []
         for step in range(args.num_steps):
             t0 = time.perf_counter()
@@ -279,7 +281,7 @@ def train(args: Args) -> Path:
             order = torch.randperm(batch_size, generator=generator)
             for begin in range(0, batch_size, minibatch):
                 index = order[begin:begin + minibatch]
-                logits, value = explorer(b_points[index], b_mask[index])
+                logits, value = explorer(*trim(b_points[index], b_mask[index]))
                 dist = torch.distributions.Categorical(logits=logits)
                 adv = b_advantages[index]
                 adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -308,7 +310,8 @@ def train(args: Args) -> Path:
         elapsed += time.perf_counter() - start
 
         row = dict(iteration=iteration, global_step=global_step, wall_time=round(elapsed, 1),
-                   steps_per_s=round(batch_size / (time.perf_counter() - start), 1), episodes=len(episodes),
+                   steps_per_s=round(batch_size / (time.perf_counter() - start), 1),
+                   sim_fraction=round(sim_time / max(sim_time + net_time, 1e-9), 3), episodes=len(episodes),
                    success_rate=np.mean([e["success"] for e in episodes]) if episodes else float("nan"),
                    episode_length=np.mean([e["length"] for e in episodes]) if episodes else float("nan"),
                    episode_points=np.mean([e["points"] for e in episodes]) if episodes else float("nan"),
@@ -323,7 +326,7 @@ def train(args: Args) -> Path:
                     writer.add_scalar(f"train/{key}", value, global_step)
         bar.update(batch_size)
         bar.set_postfix(success=f"{row['success_rate']:.2f}", length=f"{row['episode_length']:.0f}",
-                        disc=f"{disc_accuracy:.2f}", sim=f"{sim_time / max(sim_time + net_time, 1e-9):.0%}")
+                        disc=f"{disc_accuracy:.2f}", sim=f"{row['sim_fraction']:.0%}")
         if iteration % args.checkpoint_every == 0 or iteration == iterations:
             numpy_seed = int(rng.integers(2**31))
             rng = np.random.default_rng(numpy_seed)  # a resumed run continues from the same numpy state
