@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# The main job, end to end: install, get the object meshes, evaluate the shipped TANDEM3D checkpoints
-# (low and high noise), print the results table, and write results/ (JSON, table, video, pictures).
-# EPISODES (default 100) sets the evaluation size; docs/results.md holds the 1,000-episode numbers.
+# The main job, end to end: install, get the object meshes, then
+#  - with shipped checkpoints (assets/checkpoints/tandem3d_{low,high}.pt): evaluate them under their noise,
+#    print the results table beside the paper's and write results/ (JSON, table, video, pictures);
+#    EPISODES (default 100) sets the evaluation size;
+#  - without them: run episodes with the scripted touch-seeking explorer (tandem3d demo), print the
+#    summary and write results/demo/ (summary.json, video, readings picture).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -12,6 +15,11 @@ if [ -z "${TANDEM3D_OBJECT_DIR:-}" ]; then
   "$PY" -m mani_skill.utils.download_asset ycb -y
 fi
 "$PY" -m tandem3d_ms.cli prepare-assets
+if [ ! -f assets/checkpoints/tandem3d_low.pt ] || [ ! -f assets/checkpoints/tandem3d_high.pt ]; then
+  echo "== no shipped TANDEM3D checkpoints: scripted explorer demo"
+  "$PY" -m tandem3d_ms.cli demo --out results/demo
+  exit 0
+fi
 mkdir -p results
 for noise in low high; do
   echo "== TANDEM3D, trained and evaluated under $noise noise, $EPISODES episodes"
