@@ -351,7 +351,7 @@ class TactileRecognizeEnv(BaseEnv):
         if contact is not None:
             flags["blocked"] = True
             kind, point, normal = contact
-            flags[f"touched_{kind}"] = True
+            flags["touched_object" if kind == "deep" else f"touched_{kind}"] = True
             if kind == "object":
                 reading, touch_pose = np.concatenate([point, normal]), self._subpose(move, last_free + 1)
         self.finger_pos, self.finger_rot = self._subpose(move, last_free)
@@ -390,20 +390,28 @@ class TactileRecognizeEnv(BaseEnv):
         self.agent.teleport(pos, rot)
         self._px.step()
         self.counts["physx_queries"] += 1
-        best, best_point = FINGER_CONTACT_OFFSET, None
+        best, best_point, deep = FINGER_CONTACT_OFFSET, None, False
         for contact in self._px.get_contacts():
             e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
             if e0 is self._finger_entity:
-                other = e1
+                other, sign = e1, 1.0  # PhysX normals point from bodies[1] to bodies[0]
             elif e1 is self._finger_entity:
-                other = e0
+                other, sign = e0, -1.0
             else:
                 continue
             for point in contact.points:
-                # Checked poses never start more than one sub-step into contact, so a deeper penetration is
-                # a triangle seen from behind (the far side of a thin wall: mug, bowl), not a touch.
                 if BACKFACE_SEPARATION < point.separation < best:
                     best, best_point = point.separation, (other, point.position)
+                elif point.separation <= BACKFACE_SEPARATION and not deep:
+                    # Checked poses start at most one sub-step into contact, so a deeper penetration is
+                    # either a triangle seen from behind (the far side of a thin wall: mug, bowl), whose
+                    # normal points away from the finger's axis, or a surface PhysX under-reported on
+                    # the way in, whose normal points towards it: that one blocks, without a reading.
+                    position = np.asarray(point.position, dtype=np.float64)
+                    towards_axis = pos + rot @ FINGER.axis_point(rot.T @ (position - pos)) - position
+                    deep = sign * float(np.dot(point.normal, towards_axis)) > 0.0
+        if deep and (best_point is None or best > TOUCH_SEPARATION):
+            return min(best, 0.0), ("deep", None, None)
         if best > TOUCH_SEPARATION or best_point is None:
             return best, None
         other, position = best_point
