@@ -16,7 +16,7 @@ import torch
 from tandem3d_ms.checkpoint import load_checkpoint, load_state
 from tandem3d_ms.models import Discriminator, Explorer
 from tandem3d_ms.objects import YCB10
-from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, RecognitionWrapper, explorer_batch
+from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch, make_recognition_envs
 
 
 def load_agent(checkpoint: str | Path) -> tuple[Explorer, Discriminator, dict]:
@@ -47,15 +47,13 @@ def summarise(episodes: list[dict], object_names=YCB10) -> dict:
 def evaluate(checkpoint: str | Path, noise: str = "low", episodes: int = 1000, seed: int = 0,
              num_envs: int | None = None, threshold: float | None = None, object_dir: str | None = None,
              max_episode_steps: int = 2000, greedy: bool = False, progress: bool = True, **noise_kwargs) -> dict:
-    from tandem3d_ms.vector import make_vec_env
-
     explorer, discriminator, data = load_agent(checkpoint)
     threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
     max_points = int(data.get("max_points", MAX_POINTS))
     num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
     state = discriminator.state_dict()
-    envs = make_vec_env(num_envs, wrap=lambda env: RecognitionWrapper(env, Discriminator(), threshold, max_points),
-                        noise=noise, object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
+    envs = make_recognition_envs(num_envs, threshold, max_points, noise=noise, object_dir=object_dir,
+                                 max_episode_steps=max_episode_steps, **noise_kwargs)
     envs.call("set_discriminator_state", state)
     generator = torch.Generator().manual_seed(seed)
     obs, _ = envs.reset(seed=[seed + i for i in range(num_envs)])

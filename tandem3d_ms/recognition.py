@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from tandem3d_ms.models import Discriminator
+from tandem3d_ms.models import Discriminator, explorer_points
 
 DEFAULT_THRESHOLD = 0.98
 MAX_POINTS = 128  # the networks read the most recent readings, up to this many
@@ -87,8 +87,6 @@ def explorer_batch(obs: dict, max_points: int = MAX_POINTS, width: int | None = 
 
     `width` fixes P (for rollout storage); by default it is the longest cloud in the batch.
     """
-    from tandem3d_ms.models import explorer_points
-
     readings, mask = readings_batch(obs["readings"], obs["num_readings"], max_points)
     if width is not None and readings.shape[1] < width:
         pad = width - readings.shape[1]
@@ -97,3 +95,13 @@ def explorer_batch(obs: dict, max_points: int = MAX_POINTS, width: int | None = 
     tip_pos = torch.as_tensor(np.asarray(obs["tip_pos"], dtype=np.float32))
     tip_axis = torch.as_tensor(np.asarray(obs["tip_axis"], dtype=np.float32))
     return explorer_points(readings, mask, tip_pos, tip_axis)
+
+
+def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS,
+                          **env_kwargs) -> gym.vector.VectorEnv:
+    """Worker processes of recognition episodes; each worker holds a discriminator, loaded afterwards with
+    ``envs.call("set_discriminator_state", state_dict)``."""
+    from tandem3d_ms.vector import make_vec_env
+
+    return make_vec_env(num_envs, wrap=lambda env: RecognitionWrapper(env, Discriminator(), threshold, max_points),
+                        **env_kwargs)

@@ -41,7 +41,7 @@ class TouchSampler:
                 sigma = noise.localization_mean / np.sqrt(np.pi / 2)
                 shift = rng.normal(0, sigma, size=p.shape)
                 p += shift - np.sum(shift * n, axis=1, keepdims=True) * n
-            fake = rng.random(len(p)) < max(noise.contact_prob * 20, 0.0)  # fakes are rare per step, common per cloud
+            fake = rng.random(len(p)) < noise.contact_prob * 20  # fakes are rare per step, common per cloud
             if fake.any():  # a reading somewhere on a finger near the cloud
                 p[fake] += rng.normal(0, 0.02, size=(fake.sum(), 3))
                 v = rng.normal(size=(fake.sum(), 3))

@@ -351,8 +351,8 @@ class TactileRecognizeEnv(BaseEnv):
         if contact is not None:
             flags["blocked"] = True
             kind, point, normal = contact
-            flags["touched_object" if kind == "deep" else f"touched_{kind}"] = True
-            if kind == "object":
+            flags[f"touched_{kind}"] = True
+            if kind == "object" and point is not None:  # a deep, under-reported touch gives no reading
                 reading, touch_pose = np.concatenate([point, normal]), self._subpose(move, last_free + 1)
         self.finger_pos, self.finger_rot = self._subpose(move, last_free)
         self.agent.teleport(self.finger_pos, self.finger_rot)
@@ -390,7 +390,7 @@ class TactileRecognizeEnv(BaseEnv):
         self.agent.teleport(pos, rot)
         self._px.step()
         self.counts["physx_queries"] += 1
-        best, best_point, deep = FINGER_CONTACT_OFFSET, None, False
+        best, best_point, deep = FINGER_CONTACT_OFFSET, None, None
         for contact in self._px.get_contacts():
             e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
             if e0 is self._finger_entity:
@@ -402,16 +402,17 @@ class TactileRecognizeEnv(BaseEnv):
             for point in contact.points:
                 if BACKFACE_SEPARATION < point.separation < best:
                     best, best_point = point.separation, (other, point.position)
-                elif point.separation <= BACKFACE_SEPARATION and not deep:
+                elif point.separation <= BACKFACE_SEPARATION and deep is None:
                     # Checked poses start at most one sub-step into contact, so a deeper penetration is
                     # either a triangle seen from behind (the far side of a thin wall: mug, bowl), whose
                     # normal points away from the finger's axis, or a surface PhysX under-reported on
                     # the way in, whose normal points towards it: that one blocks, without a reading.
                     position = np.asarray(point.position, dtype=np.float64)
                     towards_axis = pos + rot @ FINGER.axis_point(rot.T @ (position - pos)) - position
-                    deep = sign * float(np.dot(point.normal, towards_axis)) > 0.0
-        if deep and (best_point is None or best > TOUCH_SEPARATION):
-            return min(best, 0.0), ("deep", None, None)
+                    if sign * float(np.dot(point.normal, towards_axis)) > 0.0:
+                        deep = other
+        if deep is not None and (best_point is None or best > TOUCH_SEPARATION):
+            return min(best, 0.0), ("table" if deep is self._table_entity else "object", None, None)
         if best > TOUCH_SEPARATION or best_point is None:
             return best, None
         other, position = best_point

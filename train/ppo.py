@@ -30,7 +30,7 @@ from torch import nn
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.models import Discriminator, Explorer, trim
 from tandem3d_ms.noise import make_noise
-from tandem3d_ms.recognition import DEFAULT_THRESHOLD, RecognitionWrapper, explorer_batch, readings_batch
+from tandem3d_ms.recognition import DEFAULT_THRESHOLD, explorer_batch, make_recognition_envs, readings_batch
 
 
 @dataclass
@@ -81,14 +81,6 @@ class Args:
     device: str = "cpu"
     object_dir: Optional[str] = None
     tensorboard: bool = True
-
-
-def make_envs(args: Args, noise: str, seed: int):
-    from tandem3d_ms.vector import make_vec_env
-
-    threshold, max_points = args.threshold, args.max_points
-    return make_vec_env(args.num_envs, wrap=lambda env: RecognitionWrapper(env, Discriminator(), threshold, max_points),
-                        noise=noise, object_dir=args.object_dir, max_episode_steps=args.max_episode_steps)
 
 
 def gae(rewards, values, dones, next_value, next_done, gamma, lam):
@@ -207,7 +199,8 @@ def train(args: Args) -> Path:
                 print(f"warm start {step + 1}/{args.warm_start_steps}: loss {loss:.3f}, accuracy {accuracy:.2f}")
         elapsed += time.perf_counter() - start
 
-    envs = make_envs(args, args.noise, args.seed)
+    envs = make_recognition_envs(args.num_envs, args.threshold, args.max_points, noise=args.noise,
+                                 object_dir=args.object_dir, max_episode_steps=args.max_episode_steps)
     envs.call("set_discriminator_state", discriminator.state_dict())
     obs, _ = envs.reset(seed=[args.seed * 1000 + start_iteration * 100 + i for i in range(args.num_envs)])
     next_done = torch.zeros(args.num_envs)
