@@ -29,7 +29,7 @@ class Demo:
     """episodes in the summary"""
     steps: int = 200
     """steps per episode (the env itself truncates at 2,000)"""
-    explorer: Literal["touch-seeking", "random"] = "touch-seeking"
+    explorer: Literal["touch-seeking", "edge-follower", "random"] = "touch-seeking"
     noise: Literal["none", "low", "high"] = "low"
     seed: int = 0
     out: Path = Path("results/demo")

@@ -57,3 +57,127 @@ class TouchSeekingExplorer:
 
 
 EXPLORERS = {"random": RandomExplorer, "touch-seeking": TouchSeekingExplorer}
+
+
+def _horizontal_action(direction: np.ndarray) -> int:
+    """The x or y translation that best follows the horizontal part of `direction`."""
+    axis = int(np.argmax(np.abs(direction[:2])))
+    return 2 * axis + (0 if direction[axis] > 0 else 1)
+
+
+def _turn(direction: np.ndarray, quarter_turns: int) -> np.ndarray:
+    """`direction` turned about the workspace z axis by quarter_turns * 90 degrees."""
+    angle = quarter_turns * np.pi / 2
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([c * direction[0] - s * direction[1], s * direction[0] + c * direction[1], 0.0])
+
+
+UP = 4
+
+
+class EdgeFollowerExplorer:
+    """Horizontal contour following (the paper's Edge-follower), with the finger pointing down.
+
+    A touch leaves the finger about 1 mm from the surface, so every move after a touch first backs off
+    1 cm along the contact normal.  The explorer descends to the first touch; from a touch on top it slides
+    off the top in a random horizontal direction (lift, slide, probe down: a touch means still on top),
+    goes down to `drop` below that first touch and presses back towards the object.  Then, around the
+    object counter-clockwise seen from above: back off, `tangent_steps` steps along the surface tangent,
+    press against the last normal until a touch; two presses that meet nothing turn the press direction by
+    90 degrees (round a convex corner).  Every `readings_per_level` contour readings it goes down another
+    `drop`, until the table stops it.  With probability `epsilon` a move is uniformly random instead
+    (demonstrations that visit more states).
+    """
+
+    def __init__(self, seed: int | None = None, drop: float = 0.02, tangent_steps: int = 1,
+                 readings_per_level: int = 8, epsilon: float = 0.0):
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon={epsilon!r}; expected a probability in [0, 1]")
+        self.rng = np.random.default_rng(seed)
+        self.drop, self.tangent_steps = drop, tangent_steps
+        self.readings_per_level, self.epsilon = readings_per_level, epsilon
+        self.reset()
+
+    def reset(self) -> None:
+        self.phase = "descend"
+        self.plan: list[int] = []  # moves queued before the next decision
+        self.last_tip = None
+        self.last_count = 0
+        self.slide = np.zeros(3)  # horizontal direction off the top
+        self.press = np.zeros(3)  # horizontal direction towards the object
+        self.level = 0.0  # apex height of the contour
+        self.misses = 0
+        self.pressed = False  # the last move was a press
+        self.level_readings = 0
+
+    def act(self, obs: dict) -> int:
+        count, tip = int(obs["num_readings"]), np.asarray(obs["tip_pos"], dtype=float)
+        touched = count > self.last_count
+        reading = np.asarray(obs["readings"])[count - 1] if count else None
+        moved = self.last_tip is None or np.linalg.norm(tip - self.last_tip) > 1e-4
+        action = self._next(tip, touched, reading, moved)
+        self.pressed = self.phase == "press" and not self.plan and action == _horizontal_action(self.press)
+        if self.epsilon and self.rng.random() < self.epsilon:
+            action = int(self.rng.integers(12))
+        self.last_tip, self.last_count = tip, count
+        return action
+
+    def _random_direction(self) -> np.ndarray:
+        return _turn(np.array([1.0, 0.0, 0.0]), int(self.rng.integers(4)))
+
+    def _contour_step(self, reading: np.ndarray) -> int:
+        """After a contour touch: back off, step along the tangent, then press against the normal."""
+        normal = np.array([reading[3], reading[4], 0.0])
+        normal /= max(np.linalg.norm(normal), 1e-9)
+        self.press, self.misses, self.phase = -normal, 0, "press"
+        self.level_readings += 1
+        if self.level_readings >= self.readings_per_level and self.level - self.drop > 0.0:
+            self.level_readings, self.level = 0, self.level - self.drop
+            self.plan = [_horizontal_action(normal)] + [DOWN] * int(round(self.drop / 0.01))
+        else:
+            self.plan = [_horizontal_action(normal)] + [_horizontal_action(_turn(normal, 1))] * self.tangent_steps
+        return self.plan.pop(0)
+
+    def _next(self, tip, touched, reading, moved) -> int:
+        if self.phase == "press" and touched and abs(reading[5]) < 0.9:
+            return self._contour_step(reading)
+        if self.plan:
+            return self.plan.pop(0)
+        if self.phase == "descend":
+            if not touched:
+                return DOWN if moved else _horizontal_action(self._random_direction())
+            if abs(reading[5]) < 0.7:  # a side: follow the contour at this height
+                self.level = tip[2]
+                return self._contour_step(reading)
+            self.level, self.slide, self.phase = reading[2] - self.drop, self._random_direction(), "slide"
+            self.plan = [_horizontal_action(self.slide), DOWN]
+            return UP
+        if self.phase == "slide":  # the probe down after lift and slide
+            if touched or not moved:
+                self.plan = [_horizontal_action(self.slide), DOWN]
+                return UP
+            self.phase = "down"
+        if self.phase == "down":
+            if tip[2] > self.level and moved and not touched:
+                return DOWN
+            if touched and abs(reading[5]) >= 0.7:  # still over the top: slide on
+                self.phase, self.plan = "slide", [_horizontal_action(self.slide), DOWN]
+                return UP
+            self.press, self.misses, self.phase = -self.slide, 0, "press"
+            return _horizontal_action(self.press)
+        # press: a touch on top (or a blocked press) lifts; a press into nothing tries again, then turns
+        if self.pressed and (touched or not moved):
+            self.plan = [_horizontal_action(-self.press)]
+            return UP
+        if not self.pressed:
+            return _horizontal_action(self.press)
+        self.misses += 1
+        if self.misses >= 6:  # lost in the air: find the object again from above
+            self.misses, self.phase = 0, "descend"
+            return DOWN
+        if self.misses % 2 == 0:
+            self.press = _turn(self.press, 1)
+        return _horizontal_action(self.press)
+
+
+EXPLORERS["edge-follower"] = EdgeFollowerExplorer

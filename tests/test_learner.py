@@ -176,6 +176,7 @@ def test_checkpoints_refuse_missing_truncated_and_foreign_files(tmp_path):
 
 
 TINY = ["--num-envs", "2", "--num-steps", "16", "--warm-start-steps", "3", "--disc-updates", "1",
+        "--demo-episodes", "2", "--demo-steps", "20", "--bc-steps", "2", "--demo-fraction", "0.25",
         "--max-episode-steps", "30", "--checkpoint-every", "1", "--no-tensorboard", "--max-points", "16"]
 
 
@@ -198,7 +199,7 @@ def test_tiny_train_checkpoint_resume_after_kill_and_eval(tmp_path):
     # ... continues from its last checkpoint to the end, keeping its history.
     args = Args(out=out, resume=True, total_timesteps=(killed_at + 2) * 32, num_envs=2, num_steps=16,
                 warm_start_steps=3, disc_updates=1, max_episode_steps=30, checkpoint_every=1, tensorboard=False,
-                max_points=16)
+                max_points=16, demo_episodes=2, demo_steps=20, bc_steps=2, demo_fraction=0.25)
     train(args)
     data = load_checkpoint(out / "latest.pt", require=("explorer", "discriminator", "iteration"))
     assert data["iteration"] == killed_at + 2 and data["global_step"] == (killed_at + 2) * 32

@@ -6,9 +6,16 @@ PPO on that rollout, the discriminator on labelled clouds the explorer collected
 its new weights go to the workers.
 
 Additions over the paper's recipe, each a switch (``--paper`` turns them all off):
-  --warm-start-steps   discriminator pre-training on synthetic touches sampled from the meshes
-  --synthetic-fraction share of synthetic clouds in each later discriminator batch
+  --demo-episodes      episodes of the scripted touch-seeking explorer recorded before PPO (no networks in
+                       the loop, so hundreds of steps per second): labelled clouds and (input, action) pairs
+  --warm-start-steps   discriminator pre-training on the demonstrations' clouds and synthetic touches
+  --bc-steps           explorer pre-training on the demonstrations: actor by behaviour cloning, critic on
+                       the returns the warm-started discriminator would have given
+  --synthetic-fraction, --demo-fraction
+                       shares of synthetic / demonstration clouds in each later discriminator batch
   --touch-reward       reward for a step that produced a true reading (the paper's reward stays the objective)
+  --init               start both networks from another run's checkpoint (e.g. a high-noise run from the
+                       low-noise one)
 
 usage: python -m tandem3d_ms.train.ppo --noise low --total-timesteps 200000 --out runs/low
 """
@@ -28,6 +35,8 @@ import tyro
 from torch import nn
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
+from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, novel_readings,
+                                        record_demonstrations, save_demonstrations, step_batch)
 from tandem3d_ms.models import Discriminator, Explorer, trim
 from tandem3d_ms.noise import make_noise
 from tandem3d_ms.recognition import DEFAULT_THRESHOLD, explorer_batch, make_recognition_envs, readings_batch
@@ -66,11 +75,30 @@ class Args:
     disc_batch: int = 64
     disc_buffer: int = 4000
     """labelled clouds kept from the explorer's episodes"""
+    demo_episodes: int = 0
+    """episodes of the scripted touch-seeking explorer recorded before PPO (0: none, the paper's recipe)"""
+    demo_steps: int = 100
+    """moves per demonstration episode"""
+    demo_explorer: Literal["edge-follower", "touch-seeking"] = "edge-follower"
+    demo_epsilon: float = 0.05
+    """share of uniformly random moves in the demonstrations (edge-follower only)"""
     warm_start_steps: int = 400
-    """synthetic pre-training steps of the discriminator (0: the paper's recipe)"""
+    """pre-training steps of the discriminator on demonstrations and synthetic touches, its learning rate
+    decaying to a tenth, at which co-training continues (0: the paper's recipe)"""
+    bc_steps: int = 0
+    """behaviour-cloning steps of the explorer on the demonstrations (0: none, the paper's recipe)"""
     synthetic_fraction: float = 0.25
-    """share of synthetic clouds in later discriminator batches (0: the paper's recipe)"""
+    """share of synthetic clouds in discriminator batches (0: the paper's recipe)"""
+    demo_fraction: float = 0.0
+    """share of demonstration clouds in discriminator batches after the warm start (0: the paper's recipe)"""
+    demos_from: Optional[Path] = None
+    """load demonstrations saved by an earlier run (its demonstrations.pt) instead of recording them"""
+    init: Optional[Path] = None
+    """start the explorer and discriminator from this checkpoint's weights (optimisers start afresh)"""
     touch_reward: float = 0.02
+    """reward for a step whose true reading lies at least --novelty-radius from every earlier reading (0: the
+    paper's recipe); pressing on one spot again earns nothing"""
+    novelty_radius: float = 0.01
     """reward for a step with a new true reading (0: the paper's recipe)"""
     paper: bool = False
     """the published recipe: no warm start, no synthetic data, no touch reward"""
@@ -152,7 +180,17 @@ def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[
 
 def train(args: Args) -> Path:
     if args.paper:
-        args = dataclasses.replace(args, warm_start_steps=0, synthetic_fraction=0.0, touch_reward=0.0)
+        args = dataclasses.replace(args, demo_episodes=0, warm_start_steps=0, bc_steps=0, synthetic_fraction=0.0,
+                                   demo_fraction=0.0, touch_reward=0.0, init=None)
+    for name in ("synthetic_fraction", "demo_fraction"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}; expected a share in [0, 1]")
+    if args.synthetic_fraction + args.demo_fraction > 1.0:
+        raise ValueError(f"--synthetic-fraction + --demo-fraction = {args.synthetic_fraction + args.demo_fraction}; "
+                         "expected at most 1")
+    if (args.bc_steps > 0 or args.demo_fraction > 0) and args.demo_episodes < 1 and args.demos_from is None:
+        raise ValueError(f"--bc-steps={args.bc_steps} / --demo-fraction={args.demo_fraction} need demonstrations: "
+                         f"--demo-episodes={args.demo_episodes!r}, expected a positive number")
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
@@ -169,12 +207,33 @@ def train(args: Args) -> Path:
     start_iteration, global_step, elapsed, history = 1, 0, 0.0, []
     checkpoint_path = args.out / "latest.pt"
     sampler = None
-    if args.warm_start_steps > 0 or args.synthetic_fraction > 0:
+    if args.synthetic_fraction > 0 or (args.warm_start_steps > 0 and args.demo_episodes == 0):
         from tandem3d_ms.objects import YCB10, resolve_objects
         from tandem3d_ms.synthetic import TouchSampler
 
         sampler = TouchSampler([a.surface for a in resolve_objects(YCB10, args.object_dir)], seed=args.seed)
     noise_model = make_noise(args.noise)
+    demos: list[dict] = []
+    demo_path = args.out / "demonstrations.pt"
+
+    def draw_synthetic(n):
+        clouds, mask, labels = sampler.sample(rng, n, noise_model, max_points=args.max_points)
+        return torch.from_numpy(clouds), torch.from_numpy(mask), torch.from_numpy(labels)
+
+    def draw_demo(n):
+        return cloud_batch(demos, rng, n, args.max_points)
+
+    def mixed_batch(sources):
+        """A discriminator batch from [(share, draw), ...]; the first source fills what the others leave."""
+        parts, left = [], args.disc_batch
+        for share, draw in sources[1:]:
+            n = min(left, int(round(args.disc_batch * share)))
+            if n > 0:
+                parts.append(draw(n))
+                left -= n
+        if left > 0:
+            parts.insert(0, sources[0][1](left))
+        return [torch.cat(tensors) for tensors in zip(*parts)]
 
     if args.resume and checkpoint_path.is_file():
         data = load_checkpoint(checkpoint_path, require=("explorer", "discriminator", "optimizer", "iteration"))
@@ -188,16 +247,63 @@ def train(args: Args) -> Path:
         rng = np.random.default_rng(int(data["numpy_seed"]))
         start_iteration, global_step = int(data["iteration"]) + 1, int(data["global_step"])
         elapsed, history = float(data["elapsed"]), list(json.loads(data["history"]))
+        if args.demo_fraction > 0:
+            demos = load_demonstrations(demo_path)
         print(f"resumed from {checkpoint_path} at iteration {start_iteration - 1}, step {global_step}")
-    elif sampler is not None and args.warm_start_steps > 0:
+    else:
+        if args.init is not None:
+            data = load_checkpoint(args.init, require=("explorer", "discriminator"))
+            load_state(explorer, data["explorer"], "explorer", args.init)
+            load_state(discriminator, data["discriminator"], "discriminator", args.init)
+            print(f"initialised from {args.init}")
         start = time.perf_counter()
-        for step in range(args.warm_start_steps):
-            clouds, mask, labels = sampler.sample(rng, args.disc_batch, noise_model, max_points=args.max_points)
-            loss, accuracy = discriminator_step(discriminator, disc_optimizer, torch.from_numpy(clouds),
-                                                torch.from_numpy(mask), torch.from_numpy(labels))
-            if step % 50 == 0 or step == args.warm_start_steps - 1:
-                print(f"warm start {step + 1}/{args.warm_start_steps}: loss {loss:.3f}, accuracy {accuracy:.2f}")
+        if args.demos_from is not None:
+            demos = load_demonstrations(args.demos_from)
+            save_demonstrations(demo_path, demos)
+            print(f"loaded {len(demos)} demonstrations from {args.demos_from}")
+        elif args.demo_episodes > 0:
+            demos = record_demonstrations(
+                args.demo_episodes, args.demo_steps, args.num_envs, explorer=args.demo_explorer, seed=args.seed,
+                explorer_kwargs=dict(epsilon=args.demo_epsilon) if args.demo_explorer == "edge-follower" else {},
+                noise=args.noise, object_dir=args.object_dir)
+            save_demonstrations(demo_path, demos)
+            print(f"recorded {len(demos)} demonstrations ({len(demos) * args.demo_steps} env steps) in "
+                  f"{time.perf_counter() - start:.0f} s")
+        if args.warm_start_steps > 0 and (demos or sampler is not None):
+            sources = [(1.0 - args.synthetic_fraction, draw_demo), (args.synthetic_fraction, draw_synthetic)] \
+                if demos else [(1.0, draw_synthetic)]
+            for step in range(args.warm_start_steps):
+                # Cosine decay to a tenth of the learning rate; co-training goes on at that tenth.
+                progress = step / max(1, args.warm_start_steps - 1)
+                for group in disc_optimizer.param_groups:
+                    group["lr"] = args.disc_learning_rate * (0.1 + 0.45 * (1 + np.cos(np.pi * progress)))
+                loss, accuracy = discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources))
+                if step % 100 == 0 or step == args.warm_start_steps - 1:
+                    print(f"discriminator warm start {step + 1}/{args.warm_start_steps}: loss {loss:.3f}, "
+                          f"accuracy {accuracy:.2f}")
+        if demos and args.bc_steps > 0:
+            ended = label_returns(discriminator, demos, args.threshold, args.gamma, args.max_points, args.touch_reward,
+                                  args.novelty_radius)
+            print(f"the warm-started discriminator ends {ended:.0%} of the demonstrations")
+            for step in range(args.bc_steps):
+                points, mask, demo_actions, demo_returns = step_batch(demos, rng, minibatch, args.max_points)
+                logits, value = explorer(points, mask)
+                actor_loss = nn.functional.cross_entropy(logits, demo_actions)
+                known = ~torch.isnan(demo_returns)
+                value_loss = 0.5 * ((value[known] - demo_returns[known]) ** 2).mean() if known.any() else value.sum() * 0
+                optimizer.zero_grad()
+                (actor_loss + args.vf_coef * value_loss).backward()
+                nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
+                optimizer.step()
+                if step % 100 == 0 or step == args.bc_steps - 1:
+                    print(f"explorer behaviour cloning {step + 1}/{args.bc_steps}: actor loss {actor_loss:.3f}, "
+                          f"value loss {float(value_loss.detach()):.4f}")
         elapsed += time.perf_counter() - start
+        if demos or args.warm_start_steps > 0:  # the warm-started networks, reusable with --init
+            save_checkpoint(args.out / "pretrained.pt", dict(explorer=explorer.state_dict(),
+                                                             discriminator=discriminator.state_dict(),
+                                                             noise=args.noise, threshold=args.threshold,
+                                                             max_points=args.max_points))
 
     envs = make_recognition_envs(args.num_envs, args.threshold, args.max_points, noise=args.noise,
                                  object_dir=args.object_dir, max_episode_steps=args.max_episode_steps)
@@ -241,7 +347,14 @@ def train(args: Args) -> Path:
             t2 = time.perf_counter()
             sim_time, net_time = sim_time + (t2 - t1), net_time + (t1 - t0)
             done = np.logical_or(terminated, truncated)
-            shaped = reward + args.touch_reward * (np.asarray(info["touched_object"]) & ~np.asarray(info["fake_reading"]))
+            shaped = np.asarray(reward, dtype=np.float64).copy()
+            if args.touch_reward:
+                for i in range(args.num_envs):
+                    step_info = info["final_info"] if done[i] else info
+                    if step_info["touched_object"][i] and not step_info["fake_reading"][i]:
+                        cloud = info["final_obs"][i] if done[i] else {k: obs[k][i] for k in ("readings", "num_readings")}
+                        count = int(cloud["num_readings"])
+                        shaped[i] += args.touch_reward * bool(novel_readings(cloud["readings"][:count], args.novelty_radius)[-1])
             rewards[step] = torch.as_tensor(shaped, dtype=torch.float32)
             next_done = torch.as_tensor(done, dtype=torch.float32)
             # Labelled clouds for the discriminator: the cloud after this step, with its object.
@@ -287,16 +400,13 @@ def train(args: Args) -> Path:
                 optimizer.step()
         disc_loss = disc_accuracy = float("nan")
         if buffer.size > 0:
-            n_synthetic = int(round(args.disc_batch * args.synthetic_fraction)) if sampler is not None else 0
-            stats = []
-            for _ in range(args.disc_updates):
-                clouds, mask, labels = buffer.sample(generator, args.disc_batch - n_synthetic)
-                if n_synthetic:
-                    s_clouds, s_mask, s_labels = sampler.sample(rng, n_synthetic, noise_model, max_points=args.max_points)
-                    clouds = torch.cat([clouds, torch.from_numpy(s_clouds)])
-                    mask = torch.cat([mask, torch.from_numpy(s_mask)])
-                    labels = torch.cat([labels, torch.from_numpy(s_labels)])
-                stats.append(discriminator_step(discriminator, disc_optimizer, clouds, mask, labels))
+            sources = [(1.0, lambda n: buffer.sample(generator, n))]
+            if sampler is not None and args.synthetic_fraction > 0:
+                sources.append((args.synthetic_fraction, draw_synthetic))
+            if demos and args.demo_fraction > 0:
+                sources.append((args.demo_fraction, draw_demo))
+            stats = [discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources))
+                     for _ in range(args.disc_updates)]
             disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0))
         envs.call("set_discriminator_state", discriminator.state_dict())
         net_time += time.perf_counter() - t0

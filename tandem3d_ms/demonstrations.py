@@ -1,0 +1,212 @@
+"""Recorded episodes of a scripted explorer, to warm-start the learner before PPO.
+
+The simulator alone is cheap (hundreds of steps per second per core); the networks are what costs on a
+CPU.  So the trainer can first record episodes of the scripted touch-seeking explorer
+(``tandem3d_ms.explorers``), with no network in the loop, and use them twice:
+
+* every prefix of an episode's readings is a labelled cloud of the kind the env really produces (reachable
+  surface, the finger's contact geometry, the sensor noise), to pre-train the discriminator on;
+* every step is an (explorer input, action) pair, to pre-train the explorer's actor by behaviour cloning,
+  and, once the discriminator is trained, the step's discounted return under the paper's reward (1 when
+  the discriminator would have ended the episode), to pre-train its critic.
+
+A demonstration is a dict of numpy arrays: ``label`` (object id), ``readings`` (R, 6, in arrival order),
+``reading_steps`` (R,: the step, from 1, that produced each reading), and per step t < T: ``tip_pos``,
+``tip_axis`` (T, 3: the finger before the move), ``counts`` (T,: readings before the move) and
+``actions`` (T,).
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tandem3d_ms.checkpoint import load_checkpoint, save_checkpoint
+from tandem3d_ms.models import Discriminator, explorer_points, trim
+
+
+def _record(job: tuple) -> list[dict]:
+    worker, episodes, steps, explorer_name, explorer_kwargs, seed, env_kwargs = job
+    import gymnasium as gym
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    import tandem3d_ms  # noqa: F401  (registers the env in this process)
+    from tandem3d_ms.explorers import EXPLORERS
+
+    torch.set_num_threads(1)
+    env = CPUGymWrapper(gym.make("TactileRecognize-v0", max_episode_steps=steps + 1, **env_kwargs))
+    explorer = EXPLORERS[explorer_name](seed=seed * 1000 + worker, **explorer_kwargs)
+    demos = []
+    for episode in range(episodes):
+        obs, info = env.reset(seed=(seed * 1000 + worker) * 100_000 + episode)
+        explorer.reset()
+        tip_pos, tip_axis, counts, actions, reading_steps = [], [], [], [], []
+        for t in range(steps):
+            action = explorer.act(obs)
+            tip_pos.append(obs["tip_pos"].copy())
+            tip_axis.append(obs["tip_axis"].copy())
+            counts.append(int(obs["num_readings"]))
+            actions.append(action)
+            obs, _, _, _, info = env.step(action)
+            if obs["new_reading"]:
+                reading_steps.append(t + 1)
+        count = int(obs["num_readings"])
+        if count > len(obs["readings"]):
+            raise ValueError(f"steps={steps} gave {count} readings; the env keeps {len(obs['readings'])}: "
+                             "record shorter episodes or raise max_readings")
+        demos.append(dict(label=int(info["object_id"]), readings=np.array(obs["readings"][:count], np.float32),
+                          reading_steps=np.array(reading_steps, np.int64), tip_pos=np.array(tip_pos, np.float32),
+                          tip_axis=np.array(tip_axis, np.float32), counts=np.array(counts, np.int64),
+                          actions=np.array(actions, np.int64)))
+    env.close()
+    return demos
+
+
+def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2, explorer: str = "edge-follower",
+                          explorer_kwargs: dict | None = None, seed: int = 0, **env_kwargs) -> list[dict]:
+    """`episodes` episodes of `steps` moves of a scripted explorer (a name of ``tandem3d_ms.explorers.EXPLORERS``,
+    built with `explorer_kwargs`), over `num_workers` processes.
+
+    Seeded: the same arguments give the same demonstrations.
+    """
+    if episodes < 1 or steps < 1 or num_workers < 1:
+        raise ValueError(f"episodes={episodes!r}, steps={steps!r}, num_workers={num_workers!r}; expected "
+                         "positive integers")
+    from tandem3d_ms.explorers import EXPLORERS
+
+    if explorer not in EXPLORERS:
+        raise ValueError(f"explorer={explorer!r}; expected one of {sorted(EXPLORERS)}")
+    shares = [episodes // num_workers + (w < episodes % num_workers) for w in range(num_workers)]
+    jobs = [(w, n, steps, explorer, dict(explorer_kwargs or {}), seed, env_kwargs) for w, n in enumerate(shares) if n > 0]
+    if len(jobs) == 1:
+        return _record(jobs[0])
+    with mp.get_context("forkserver").Pool(len(jobs)) as pool:
+        return [demo for demos in pool.map(_record, jobs) for demo in demos]
+
+
+def _random_yaw(rng: np.random.Generator) -> np.ndarray:
+    c, s = np.cos(yaw := rng.uniform(0, 2 * np.pi)), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], np.float32)
+
+
+def cloud_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_points: int,
+                max_prefix: int = 40) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random prefixes (1 to max_prefix readings) of random demonstrations, turned by a random yaw about the
+    workspace centre (the env's object yaw is uniform, so this is a cloud the env could give):
+    (clouds (B, P, 6), mask (B, P), labels (B,)), the most recent max_points readings of each prefix."""
+    usable = [d for d in demos if len(d["readings"])]
+    clouds = np.zeros((batch, max_points, 6), np.float32)
+    mask = np.zeros((batch, max_points), bool)
+    labels = np.zeros(batch, np.int64)
+    for b in range(batch):
+        demo = usable[rng.integers(len(usable))]
+        end = int(min(len(demo["readings"]), rng.integers(1, max_prefix + 1)))
+        cloud = demo["readings"][max(0, end - max_points):end]
+        turn = _random_yaw(rng)
+        clouds[b, :len(cloud), :3], clouds[b, :len(cloud), 3:] = cloud[:, :3] @ turn.T, cloud[:, 3:] @ turn.T
+        mask[b, :len(cloud)] = True
+        labels[b] = demo["label"]
+    return torch.from_numpy(clouds), torch.from_numpy(mask), torch.from_numpy(labels)
+
+
+def step_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_points: int
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random demonstration steps: (explorer points (B, P + 1, 7), mask, actions (B,), returns (B,)).
+
+    Returns are the ``returns`` arrays `label_returns` wrote (NaN where not yet labelled).
+    """
+    readings = np.zeros((batch, max_points, 6), np.float32)
+    mask = np.zeros((batch, max_points), bool)
+    tip = np.zeros((batch, 6), np.float32)
+    actions = np.zeros(batch, np.int64)
+    returns = np.full(batch, np.nan, np.float32)
+    for b in range(batch):
+        demo = demos[rng.integers(len(demos))]
+        t = int(rng.integers(len(demo["actions"])))
+        count = int(demo["counts"][t])
+        cloud = demo["readings"][max(0, count - max_points):count]
+        readings[b, :len(cloud)], mask[b, :len(cloud)] = cloud, True
+        tip[b] = np.concatenate([demo["tip_pos"][t], demo["tip_axis"][t]])
+        actions[b] = demo["actions"][t]
+        if "returns" in demo:
+            returns[b] = demo["returns"][t]
+    points, point_mask = explorer_points(torch.from_numpy(readings), torch.from_numpy(mask),
+                                         torch.from_numpy(tip[:, :3]), torch.from_numpy(tip[:, 3:]))
+    width = 1 + max(1, int(mask.sum(1).max()))
+    return points[:, :width], point_mask[:, :width], torch.from_numpy(actions), torch.from_numpy(returns)
+
+
+@torch.no_grad()
+def prefix_beliefs(discriminator: Discriminator, demo: dict, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """The discriminator's (prediction, confidence) after each reading of a demonstration: (R,), (R,)."""
+    readings = torch.from_numpy(demo["readings"])
+    n = len(readings)
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.float32)
+    clouds = torch.zeros(n, min(n, max_points), 6)
+    mask = torch.zeros(n, min(n, max_points), dtype=torch.bool)
+    for k in range(1, n + 1):
+        take = min(k, max_points)
+        clouds[k - 1, :take], mask[k - 1, :take] = readings[k - take:k], True
+    _, prediction, confidence = discriminator.predict(*trim(clouds, mask))
+    return prediction.numpy(), confidence.numpy()
+
+
+def end_step(discriminator: Discriminator, demo: dict, threshold: float, max_points: int) -> tuple[int | None, bool]:
+    """The step (from 1) at which the recognition episode would have ended, or None, and whether its
+    prediction was right."""
+    prediction, confidence = prefix_beliefs(discriminator, demo, max_points)
+    above = np.flatnonzero(confidence > threshold)
+    if len(above) == 0:
+        return None, False
+    return int(demo["reading_steps"][above[0]]), bool(prediction[above[0]] == demo["label"])
+
+
+def novel_readings(readings: np.ndarray, radius: float) -> np.ndarray:
+    """(R,) bool: whether each reading lies at least `radius` from every earlier one."""
+    positions = np.asarray(readings, dtype=np.float64)[:, :3]
+    novel = np.ones(len(positions), dtype=bool)
+    for k in range(1, len(positions)):
+        novel[k] = np.linalg.norm(positions[:k] - positions[k], axis=1).min() >= radius
+    return novel
+
+
+def label_returns(discriminator: Discriminator, demos: list[dict], threshold: float, gamma: float,
+                  max_points: int, touch_reward: float = 0.0, novelty_radius: float = 0.01) -> float:
+    """Write each demonstration's per-step discounted return into ``demo["returns"]``: the paper's reward
+    (1 at the step the discriminator would end the episode) plus `touch_reward` per step whose reading is
+    novel (`novel_readings`) up to the end.  Steps after the end, and episodes that do not end, get NaN (no target).  Returns the share
+    of demonstrations that end."""
+    ended = 0
+    for demo in demos:
+        steps = len(demo["actions"])
+        returns = np.full(steps, np.nan, np.float32)
+        end, _ = end_step(discriminator, demo, threshold, max_points)
+        if end is not None:
+            ended += 1
+            rewards = np.zeros(end)
+            novel = novel_readings(demo["readings"], novelty_radius)
+            touched = demo["reading_steps"][novel & (demo["reading_steps"] <= end)]
+            rewards[touched - 1] += touch_reward
+            rewards[end - 1] += 1.0
+            running = 0.0
+            for t in reversed(range(end)):
+                running = rewards[t] + gamma * running
+                returns[t] = running
+        demo["returns"] = returns
+    return ended / max(1, len(demos))
+
+
+def save_demonstrations(path: Path, demos: list[dict]) -> Path:
+    """Atomically, as tensors (so ``torch.load(weights_only=True)`` reads them back)."""
+    return save_checkpoint(path, dict(demonstrations=[
+        {key: torch.from_numpy(value) if isinstance(value, np.ndarray) else value for key, value in demo.items()}
+        for demo in demos]))
+
+
+def load_demonstrations(path: Path) -> list[dict]:
+    data = load_checkpoint(path, require=("demonstrations",))
+    return [{key: value.numpy() if isinstance(value, torch.Tensor) else value for key, value in demo.items()}
+            for demo in data["demonstrations"]]

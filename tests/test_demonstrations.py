@@ -1,0 +1,97 @@
+"""Scripted-explorer demonstrations for the learner's warm start, and the edge-follower they come from."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from conftest import make_env, requires_objects
+from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
+                                        save_demonstrations, step_batch)
+from tandem3d_ms.explorers import EdgeFollowerExplorer
+
+
+@requires_objects
+def test_edge_follower_circles_the_object_in_its_height_band(env):
+    for seed, name in enumerate(["005_tomato_soup_can", "010_potted_meat_can"]):
+        explorer = EdgeFollowerExplorer(seed=seed, readings_per_level=1000)  # one level only
+        obs, _ = env.reset(seed=seed, options={"object_name": name})
+        heights = []
+        for _ in range(120):
+            obs, _, _, _, info = env.step(explorer.act(obs))
+            if explorer.phase == "press" and obs["new_reading"]:
+                heights.append(float(obs["tip_pos"][2]))
+        count = int(obs["num_readings"])
+        readings = obs["readings"][:count]
+        side = readings[np.abs(readings[:, 5]) < 0.8]
+        assert len(side) >= 8, f"{name}: {len(side)} side readings"
+        # Around the object: the side normals point in at least three quadrants of directions.
+        quadrants = {int(np.floor((np.arctan2(n[1], n[0]) + np.pi) / (np.pi / 2))) % 4 for n in side[:, 3:]}
+        assert len(quadrants) >= 3, f"{name}: side normals cover quadrants {quadrants}"
+        # At the contour's height: the finger's apex stayed in one 1 cm band while it pressed.
+        assert np.ptp(heights) <= 0.011, f"{name}: apex heights {np.round(heights, 3)}"
+
+
+@requires_objects
+def test_demonstrations_are_seeded_and_consistent(tmp_path):
+    first = record_demonstrations(2, steps=40, num_workers=1, seed=3, noise="low")
+    second = record_demonstrations(2, steps=40, num_workers=1, seed=3, noise="low")
+    for a, b in zip(first, second):
+        assert a["label"] == b["label"] and np.array_equal(a["actions"], b["actions"])
+        assert np.array_equal(a["readings"], b["readings"])
+    for demo in first:
+        assert len(demo["actions"]) == len(demo["counts"]) == len(demo["tip_pos"]) == 40
+        assert len(demo["reading_steps"]) == len(demo["readings"]) == demo["counts"][-1] + (
+            demo["reading_steps"][-1:] == 40).sum()
+        assert np.all(np.diff(demo["counts"]) >= 0)
+    path = save_demonstrations(tmp_path / "demos.pt", first)
+    loaded = load_demonstrations(path)
+    assert all(np.array_equal(a["readings"], b["readings"]) for a, b in zip(first, loaded))
+    # Batches: prefixes keep the labels and are turned about z only (heights and |normals| kept).
+    rng = np.random.default_rng(0)
+    clouds, mask, labels = cloud_batch(first, rng, 16, max_points=8)
+    assert clouds.shape == (16, 8, 6) and set(labels.tolist()) <= {d["label"] for d in first}
+    heights = {round(float(z), 4) for d in first for z in d["readings"][:, 2]}
+    assert all(round(float(z), 4) in heights for z in clouds[..., 2][mask])
+    assert torch.allclose(clouds[..., 3:][mask].norm(dim=-1), torch.ones(int(mask.sum())), atol=1e-4)
+    points, point_mask, actions, returns = step_batch(first, rng, 8, max_points=8)
+    assert points.shape[0] == 8 and points.shape[2] == 7 and point_mask[:, 0].all() and (points[:, 0, 6] == 1).all()
+    assert torch.isnan(returns).all()  # not labelled yet
+
+
+class CountingDiscriminator:
+    """Confidence = readings / 4: the episode ends at the fourth reading, always predicting object 2."""
+    num_objects = 10
+
+    def predict(self, readings, mask):
+        confidence = mask.sum(1).float() / 4
+        return None, torch.full((len(mask),), 2), confidence
+
+
+def test_returns_are_the_papers_reward_discounted_from_the_end():
+    readings = np.zeros((6, 6), np.float32)
+    readings[:, 0] = [0.0, 0.02, 0.025, 0.05, 0.07, 0.09]  # the third is within 1 cm of the second: not novel
+    demo = dict(label=2, readings=readings, reading_steps=np.array([2, 3, 5, 7, 8, 9]),
+                actions=np.zeros(10, np.int64))
+    never = dict(label=2, readings=np.zeros((3, 6), np.float32), reading_steps=np.array([1, 2, 3]),
+                 actions=np.zeros(10, np.int64))
+    ended = label_returns(CountingDiscriminator(), [demo, never], threshold=0.98, gamma=0.5, max_points=8,
+                          touch_reward=0.1)
+    assert ended == 0.5
+    # Ends after step 7 (the fourth reading): reward 1 + 0.1 at step 7, 0.1 at steps 2 and 3 (5 is not novel).
+    rewards = np.array([0, 0.1, 0.1, 0, 0, 0, 1.1])
+    expected = [sum(rewards[s] * 0.5 ** (s - t) for s in range(t, 7)) for t in range(7)]
+    assert np.allclose(demo["returns"][:7], expected) and np.isnan(demo["returns"][7:]).all()
+    assert np.isnan(never["returns"]).all()
+
+
+def test_trainer_refuses_inconsistent_warm_start_switches(tmp_path):
+    import pytest
+
+    from tandem3d_ms.train.ppo import Args, train
+
+    with pytest.raises(ValueError, match="demo-fraction=1.5"):
+        train(Args(out=tmp_path, demo_fraction=1.5))
+    with pytest.raises(ValueError, match="demo-episodes=0"):
+        train(Args(out=tmp_path, bc_steps=10, demo_episodes=0))
+    with pytest.raises(ValueError, match="explorer='wander'"):
+        record_demonstrations(1, explorer="wander")
