@@ -35,8 +35,8 @@ import tyro
 from torch import nn
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
-from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, novel_readings,
-                                        record_demonstrations, save_demonstrations, step_batch)
+from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
+                                        save_demonstrations, step_batch)
 from tandem3d_ms.models import Discriminator, Explorer, trim
 from tandem3d_ms.noise import make_noise
 from tandem3d_ms.recognition import DEFAULT_THRESHOLD, explorer_batch, make_recognition_envs, readings_batch
@@ -276,7 +276,7 @@ def train(args: Args) -> Path:
                 # Cosine decay to a tenth of the learning rate; co-training goes on at that tenth.
                 progress = step / max(1, args.warm_start_steps - 1)
                 for group in disc_optimizer.param_groups:
-                    group["lr"] = args.disc_learning_rate * (0.1 + 0.45 * (1 + np.cos(np.pi * progress)))
+                    group["lr"] = float(args.disc_learning_rate * (0.1 + 0.45 * (1 + np.cos(np.pi * progress))))
                 loss, accuracy = discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources))
                 if step % 100 == 0 or step == args.warm_start_steps - 1:
                     print(f"discriminator warm start {step + 1}/{args.warm_start_steps}: loss {loss:.3f}, "
@@ -349,12 +349,15 @@ def train(args: Args) -> Path:
             done = np.logical_or(terminated, truncated)
             shaped = np.asarray(reward, dtype=np.float64).copy()
             if args.touch_reward:
-                for i in range(args.num_envs):
-                    step_info = info["final_info"] if done[i] else info
-                    if step_info["touched_object"][i] and not step_info["fake_reading"][i]:
-                        cloud = info["final_obs"][i] if done[i] else {k: obs[k][i] for k in ("readings", "num_readings")}
-                        count = int(cloud["num_readings"])
-                        shaped[i] += args.touch_reward * bool(novel_readings(cloud["readings"][:count], args.novelty_radius)[-1])
+                for i in range(args.num_envs):  # (a touch can block without a reading: go by new_reading)
+                    cloud = info["final_obs"][i] if done[i] else {k: obs[k][i] for k in
+                                                                  ("readings", "num_readings", "new_reading")}
+                    fake = (info["final_info"] if done[i] else info)["fake_reading"][i]
+                    count = int(cloud["num_readings"])
+                    if cloud["new_reading"] and not fake and count > 0:
+                        positions = np.asarray(cloud["readings"][:count, :3])
+                        gap = np.linalg.norm(positions[:-1] - positions[-1], axis=1).min() if count > 1 else np.inf
+                        shaped[i] += args.touch_reward * float(gap >= args.novelty_radius)
             rewards[step] = torch.as_tensor(shaped, dtype=torch.float32)
             next_done = torch.as_tensor(done, dtype=torch.float32)
             # Labelled clouds for the discriminator: the cloud after this step, with its object.
