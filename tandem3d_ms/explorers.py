@@ -181,3 +181,54 @@ class EdgeFollowerExplorer:
 
 
 EXPLORERS["edge-follower"] = EdgeFollowerExplorer
+
+
+def _lattice_key(position: np.ndarray, rotation: np.ndarray) -> tuple:
+    """A finger pose rounded to the action lattice (1 cm, and rotation matrices to 0.05)."""
+    return tuple(np.round(np.asarray(position) / 0.01).astype(int)) + tuple(np.round(rotation.ravel() / 0.05).astype(int))
+
+
+def lattice_targets(finger_pose: np.ndarray) -> list[tuple]:
+    """The lattice pose each of the 12 actions aims at from `finger_pose` (apex position + quaternion w, x, y,
+    z), ignoring obstacles: translations by 1 cm, rotations by 15 degrees about the workspace axes."""
+    from scipy.spatial.transform import Rotation
+
+    position = np.asarray(finger_pose[:3], dtype=float)
+    w, x, y, z = finger_pose[3:7]
+    rotation = Rotation.from_quat([x, y, z, w])
+    targets = []
+    for action in range(12):
+        axis, sign = (action % 6) // 2, 1.0 if action % 2 == 0 else -1.0
+        if action < 6:
+            offset = np.zeros(3)
+            offset[axis] = sign * 0.01
+            targets.append(_lattice_key(position + offset, rotation.as_matrix()))
+        else:
+            turn = np.zeros(3)
+            turn[axis] = sign * np.deg2rad(15.0)
+            targets.append(_lattice_key(position, (Rotation.from_rotvec(turn) * rotation).as_matrix()))
+    return targets
+
+
+class NotGoBackExplorer:
+    """A uniformly random move among those aiming at a finger pose not visited yet this episode (the paper's
+    Not-go-back); any random move when every target has been visited."""
+
+    def __init__(self, seed: int | None = None):
+        self.rng = np.random.default_rng(seed)
+        self.visited: set[tuple] = set()
+
+    def reset(self) -> None:
+        self.visited = set()
+
+    def act(self, obs: dict) -> int:
+        from scipy.spatial.transform import Rotation
+
+        pose = np.asarray(obs["finger_pose"], dtype=float)
+        w, x, y, z = pose[3:7]
+        self.visited.add(_lattice_key(pose[:3], Rotation.from_quat([x, y, z, w]).as_matrix()))
+        fresh = [a for a, target in enumerate(lattice_targets(pose)) if target not in self.visited]
+        return int(self.rng.choice(fresh)) if fresh else int(self.rng.integers(12))
+
+
+EXPLORERS["not-go-back"] = NotGoBackExplorer

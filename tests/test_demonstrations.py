@@ -95,3 +95,35 @@ def test_trainer_refuses_inconsistent_warm_start_switches(tmp_path):
         train(Args(out=tmp_path, bc_steps=10, demo_episodes=0))
     with pytest.raises(ValueError, match="explorer='wander'"):
         record_demonstrations(1, explorer="wander")
+
+
+@requires_objects
+def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
+    from scipy.spatial.transform import Rotation
+
+    from tandem3d_ms.explorers import NotGoBackExplorer, _lattice_key, lattice_targets
+
+    explorer = NotGoBackExplorer(seed=0)
+    obs, _ = env.reset(seed=4)
+    fresh_choices = 0
+    for _ in range(150):
+        visited_before = set(explorer.visited)
+        action = explorer.act(obs)
+        targets = lattice_targets(obs["finger_pose"])
+        pose = obs["finger_pose"]
+        here = _lattice_key(pose[:3], Rotation.from_quat([*pose[4:7], pose[3]]).as_matrix())
+        unexplored = [t for t in targets if t not in visited_before | {here}]
+        if unexplored:
+            assert targets[action] in unexplored
+            fresh_choices += 1
+        obs, _, _, _, _ = env.step(action)
+    assert fresh_choices > 100
+    # In free space the targets are what the moves reach.
+    obs, _ = env.reset(seed=4)
+    start = lattice_targets(obs["finger_pose"])
+    for action in (0, 6, 9):
+        moved, _, _, _, info = env.step(action)
+        pose = moved["finger_pose"]
+        assert not info["blocked"]
+        assert _lattice_key(pose[:3], Rotation.from_quat([*pose[4:7], pose[3]]).as_matrix()) == start[action]
+        obs, _ = env.reset(seed=4)
