@@ -1,0 +1,26 @@
+"""The ICP discriminator of the Edge-ICP / PPO-ICP baselines."""
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from conftest import requires_objects
+from tandem3d_ms.icp import ICPDiscriminator
+from tandem3d_ms.objects import YCB10, resolve_objects
+
+
+@requires_objects
+def test_icp_ranks_the_true_object_first_on_its_own_surface_at_a_random_yaw():
+    meshes = [asset.surface for asset in resolve_objects(YCB10)]
+    icp = ICPDiscriminator(meshes, yaws=12, max_iterations=15)
+    rng = np.random.default_rng(0)
+    for label in (1, 5, 8):  # sugar box, pitcher, mug
+        points, _ = trimesh.sample.sample_surface(meshes[label], 40, seed=label)
+        yaw = rng.uniform(0, 2 * np.pi)
+        c, s = np.cos(yaw), np.sin(yaw)
+        placed = points @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + [0.05, -0.03, 0.01]
+        errors = icp.errors(placed)
+        assert int(np.argmin(errors)) == label, f"{YCB10[label]}: errors {np.round(errors, 4)}"
+        probs = icp.probabilities(placed, step=98)  # threshold 1e-4: the near-perfect fits only
+        assert np.isclose(probs.sum(), 1.0) and probs[label] == probs.max() > 0.1, np.round(errors, 4)
+    assert np.allclose(icp.probabilities(np.zeros((0, 3)), step=0), 0.1)
