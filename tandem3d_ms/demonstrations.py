@@ -1,8 +1,8 @@
 """Recorded episodes of a scripted explorer, to warm-start the learner before PPO.
 
 The simulator alone is cheap (hundreds of steps per second per core); the networks are what costs on a
-CPU.  So the trainer can first record episodes of the scripted touch-seeking explorer
-(``tandem3d_ms.explorers``), with no network in the loop, and use them twice:
+CPU.  So the trainer can first record episodes of a scripted explorer (``tandem3d_ms.explorers``, the
+edge-follower by default), with no network in the loop, and use them twice:
 
 * every prefix of an episode's readings is a labelled cloud of the kind the env really produces (reachable
   surface, the finger's contact geometry, the sensor noise), to pre-train the discriminator on;
@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 from tandem3d_ms.checkpoint import load_checkpoint, save_checkpoint
-from tandem3d_ms.models import Discriminator, explorer_points, trim
+from tandem3d_ms.models import Discriminator, explorer_points
+from tandem3d_ms.recognition import readings_batch
 
 
 def _record(job: tuple) -> list[dict]:
@@ -141,16 +142,13 @@ def step_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_poin
 @torch.no_grad()
 def prefix_beliefs(discriminator: Discriminator, demo: dict, max_points: int) -> tuple[np.ndarray, np.ndarray]:
     """The discriminator's (prediction, confidence) after each reading of a demonstration: (R,), (R,)."""
-    readings = torch.from_numpy(demo["readings"])
-    n = len(readings)
+    n = len(demo["readings"])
     if n == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.float32)
-    clouds = torch.zeros(n, min(n, max_points), 6)
-    mask = torch.zeros(n, min(n, max_points), dtype=torch.bool)
-    for k in range(1, n + 1):
-        take = min(k, max_points)
-        clouds[k - 1, :take], mask[k - 1, :take] = readings[k - take:k], True
-    _, prediction, confidence = discriminator.predict(*trim(clouds, mask))
+    # Prefix k is the episode's buffer after k readings: the same readings with count k.
+    clouds, mask = readings_batch(np.broadcast_to(demo["readings"], (n, *demo["readings"].shape)),
+                                  np.arange(1, n + 1), max_points)
+    _, prediction, confidence = discriminator.predict(clouds, mask)
     return prediction.numpy(), confidence.numpy()
 
 
@@ -164,21 +162,23 @@ def end_step(discriminator: Discriminator, demo: dict, threshold: float, max_poi
     return int(demo["reading_steps"][above[0]]), bool(prediction[above[0]] == demo["label"])
 
 
+def last_is_novel(readings: np.ndarray, radius: float) -> bool:
+    """Whether the last of `readings` (R >= 1, position first) lies at least `radius` from every earlier one."""
+    positions = np.asarray(readings, dtype=np.float64)[:, :3]
+    return len(positions) == 1 or bool(np.linalg.norm(positions[:-1] - positions[-1], axis=1).min() >= radius)
+
+
 def novel_readings(readings: np.ndarray, radius: float) -> np.ndarray:
     """(R,) bool: whether each reading lies at least `radius` from every earlier one."""
-    positions = np.asarray(readings, dtype=np.float64)[:, :3]
-    novel = np.ones(len(positions), dtype=bool)
-    for k in range(1, len(positions)):
-        novel[k] = np.linalg.norm(positions[:k] - positions[k], axis=1).min() >= radius
-    return novel
+    return np.array([last_is_novel(readings[:k], radius) for k in range(1, len(readings) + 1)], dtype=bool)
 
 
 def label_returns(discriminator: Discriminator, demos: list[dict], threshold: float, gamma: float,
                   max_points: int, touch_reward: float = 0.0, novelty_radius: float = 0.01) -> float:
     """Write each demonstration's per-step discounted return into ``demo["returns"]``: the paper's reward
     (1 at the step the discriminator would end the episode) plus `touch_reward` per step whose reading is
-    novel (`novel_readings`) up to the end.  Steps after the end, and episodes that do not end, get NaN (no target).  Returns the share
-    of demonstrations that end."""
+    novel (`novel_readings`) up to the end.  Steps after the end, and episodes that do not end, get NaN
+    (no target).  Returns the share of demonstrations that end."""
     ended = 0
     for demo in demos:
         steps = len(demo["actions"])

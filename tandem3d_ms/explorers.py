@@ -10,6 +10,12 @@ import numpy as np
 DOWN = 5
 
 
+def _towards(direction: np.ndarray) -> int:
+    """The translation along the axis that best follows `direction`."""
+    axis = int(np.argmax(np.abs(direction)))
+    return 2 * axis + (0 if direction[axis] > 0 else 1)
+
+
 class RandomExplorer:
     """Uniformly random moves (the paper's Random-walk explorer)."""
 
@@ -44,16 +50,10 @@ class TouchSeekingExplorer:
         target = np.asarray(obs["readings"])[count - 1, :3]
         offset = target - np.asarray(obs["tip_pos"])
         if np.linalg.norm(offset) > self.near and self.rng.random() < 0.7:
-            return self._towards(offset)
+            return _towards(offset)
         if self.rng.random() < 0.5:  # press into the surface again, against its normal
-            return self._towards(-np.asarray(obs["readings"])[count - 1, 3:])
+            return _towards(-np.asarray(obs["readings"])[count - 1, 3:])
         return int(self.rng.integers(12))
-
-    @staticmethod
-    def _towards(direction: np.ndarray) -> int:
-        """The translation along the axis that best follows `direction`."""
-        axis = int(np.argmax(np.abs(direction)))
-        return 2 * axis + (0 if direction[axis] > 0 else 1)
 
 
 EXPLORERS = {"random": RandomExplorer, "touch-seeking": TouchSeekingExplorer}
@@ -61,8 +61,7 @@ EXPLORERS = {"random": RandomExplorer, "touch-seeking": TouchSeekingExplorer}
 
 def _horizontal_action(direction: np.ndarray) -> int:
     """The x or y translation that best follows the horizontal part of `direction`."""
-    axis = int(np.argmax(np.abs(direction[:2])))
-    return 2 * axis + (0 if direction[axis] > 0 else 1)
+    return _towards(np.array([direction[0], direction[1], 0.0]))
 
 
 def _turn(direction: np.ndarray, quarter_turns: int) -> np.ndarray:
@@ -188,14 +187,26 @@ def _lattice_key(position: np.ndarray, rotation: np.ndarray) -> tuple:
     return tuple(np.round(np.asarray(position) / 0.01).astype(int)) + tuple(np.round(rotation.ravel() / 0.05).astype(int))
 
 
+def _pose_rotation(finger_pose: np.ndarray):
+    """The scipy Rotation of a finger pose (apex position + quaternion w, x, y, z)."""
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = finger_pose[3:7]
+    return Rotation.from_quat([x, y, z, w])
+
+
+def pose_key(finger_pose: np.ndarray) -> tuple:
+    """The lattice key of a finger pose (apex position + quaternion w, x, y, z)."""
+    return _lattice_key(np.asarray(finger_pose[:3], dtype=float), _pose_rotation(finger_pose).as_matrix())
+
+
 def lattice_targets(finger_pose: np.ndarray) -> list[tuple]:
     """The lattice pose each of the 12 actions aims at from `finger_pose` (apex position + quaternion w, x, y,
     z), ignoring obstacles: translations by 1 cm, rotations by 15 degrees about the workspace axes."""
     from scipy.spatial.transform import Rotation
 
     position = np.asarray(finger_pose[:3], dtype=float)
-    w, x, y, z = finger_pose[3:7]
-    rotation = Rotation.from_quat([x, y, z, w])
+    rotation = _pose_rotation(finger_pose)
     targets = []
     for action in range(12):
         axis, sign = (action % 6) // 2, 1.0 if action % 2 == 0 else -1.0
@@ -222,11 +233,8 @@ class NotGoBackExplorer:
         self.visited = set()
 
     def act(self, obs: dict) -> int:
-        from scipy.spatial.transform import Rotation
-
         pose = np.asarray(obs["finger_pose"], dtype=float)
-        w, x, y, z = pose[3:7]
-        self.visited.add(_lattice_key(pose[:3], Rotation.from_quat([x, y, z, w]).as_matrix()))
+        self.visited.add(pose_key(pose))
         fresh = [a for a, target in enumerate(lattice_targets(pose)) if target not in self.visited]
         return int(self.rng.choice(fresh)) if fresh else int(self.rng.integers(12))
 

@@ -99,9 +99,7 @@ def test_trainer_refuses_inconsistent_warm_start_switches(tmp_path):
 
 @requires_objects
 def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
-    from scipy.spatial.transform import Rotation
-
-    from tandem3d_ms.explorers import NotGoBackExplorer, _lattice_key, lattice_targets
+    from tandem3d_ms.explorers import NotGoBackExplorer, lattice_targets, pose_key
 
     explorer = NotGoBackExplorer(seed=0)
     obs, _ = env.reset(seed=4)
@@ -110,8 +108,7 @@ def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
         visited_before = set(explorer.visited)
         action = explorer.act(obs)
         targets = lattice_targets(obs["finger_pose"])
-        pose = obs["finger_pose"]
-        here = _lattice_key(pose[:3], Rotation.from_quat([*pose[4:7], pose[3]]).as_matrix())
+        here = pose_key(obs["finger_pose"])
         unexplored = [t for t in targets if t not in visited_before | {here}]
         if unexplored:
             assert targets[action] in unexplored
@@ -123,7 +120,6 @@ def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
     start = lattice_targets(obs["finger_pose"])
     for action in (0, 6, 9):
         moved, _, _, _, info = env.step(action)
-        pose = moved["finger_pose"]
         assert not info["blocked"]
-        assert _lattice_key(pose[:3], Rotation.from_quat([*pose[4:7], pose[3]]).as_matrix()) == start[action]
+        assert pose_key(moved["finger_pose"]) == start[action]
         obs, _ = env.reset(seed=4)

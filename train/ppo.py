@@ -35,8 +35,8 @@ import tyro
 from torch import nn
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
-from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
-                                        save_demonstrations, step_batch)
+from tandem3d_ms.demonstrations import (cloud_batch, label_returns, last_is_novel, load_demonstrations,
+                                        record_demonstrations, save_demonstrations, step_batch)
 from tandem3d_ms.models import Discriminator, Explorer, trim
 from tandem3d_ms.noise import make_noise
 from tandem3d_ms.recognition import DEFAULT_THRESHOLD, explorer_batch, make_recognition_envs, readings_batch
@@ -355,9 +355,7 @@ def train(args: Args) -> Path:
                     fake = (info["final_info"] if done[i] else info)["fake_reading"][i]
                     count = int(cloud["num_readings"])
                     if cloud["new_reading"] and not fake and count > 0:
-                        positions = np.asarray(cloud["readings"][:count, :3])
-                        gap = np.linalg.norm(positions[:-1] - positions[-1], axis=1).min() if count > 1 else np.inf
-                        shaped[i] += args.touch_reward * float(gap >= args.novelty_radius)
+                        shaped[i] += args.touch_reward * last_is_novel(cloud["readings"][:count], args.novelty_radius)
             rewards[step] = torch.as_tensor(shaped, dtype=torch.float32)
             next_done = torch.as_tensor(done, dtype=torch.float32)
             # Labelled clouds for the discriminator: the cloud after this step, with its object.
