@@ -63,11 +63,11 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | Path
                               f"({str(error).splitlines()[0]})") from None
 
 
-WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "iteration", "global_step",
-               "elapsed", "args", "history")
+WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "explorer_recency", "num_actions",
+               "iteration", "global_step", "elapsed", "args", "history")
 
 
 def export_weights(source: str | Path, target: str | Path) -> Path:
     """A shippable checkpoint: the networks and the run's record, without optimiser state or data buffers."""
-    data = load_checkpoint(source, require=("explorer", "discriminator"))
+    data = load_checkpoint(source, require=("explorer",))
     return save_checkpoint(target, {k: data[k] for k in WEIGHT_KEYS if k in data})

@@ -1,8 +1,10 @@
-"""The ``tandem3d`` command: ``prepare-assets``, ``demo``, ``train``, ``eval``, ``render`` (``tandem3d --help``)."""
+"""The ``tandem3d`` command: ``prepare-assets``, ``demo``, ``train``, ``eval``, ``render``, ``export``, ``table``,
+``noise-sweep`` (``tandem3d --help``)."""
 from __future__ import annotations
 
 import json
 import time
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
@@ -201,7 +203,8 @@ def render(args: Render) -> list[Path]:
                 cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (20, 20, 20), 2)
                 cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
             frames.append(frame)
-            points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, max_points)
+            points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, max_points,
+                                         recency=explorer.recency)
             with torch.no_grad():
                 logits, _ = explorer(points, mask)
             action = int(torch.multinomial(logits[0].softmax(-1), 1, generator=generator))
@@ -241,6 +244,59 @@ def export(args: Export) -> Path:
     return path
 
 
+MethodName = Literal["random-walk", "not-go-back", "info-gain", "edge-follower", "edge-icp", "ppo-icp", "all-in-one",
+                     "tandem3d"]
+
+
+@dataclass
+class Table:
+    """The paper's Table I: every method under both noise conditions, resumable cell by cell; writes
+    <out>/table1.md and <out>/table1.json."""
+
+    episodes: int = 1000
+    methods: tuple[MethodName, ...] = typing.get_args(MethodName)
+    """methods to evaluate (names of ``tandem3d_ms.methods.METHODS``)"""
+    noises: tuple[Literal["low", "high"], ...] = ("low", "high")
+    seed: int = 0
+    out: Path = Path("docs/results")
+    num_envs: Optional[int] = None
+    """worker processes (default: one per core)"""
+    checkpoint_dir: Optional[Path] = None
+    """where <method>_<noise>.pt are (default: the shipped assets/checkpoints)"""
+    max_episode_steps: int = 2000
+    object_dir: Optional[str] = None
+
+
+@dataclass
+class NoiseSweep:
+    """The paper's Fig. 4: TANDEM3D and Edge-follower trained under low noise, tested with contact noise up
+    to 2.4 % and localisation noise up to 10 mm; writes <out>/noise_sweep.png and .json (resumable)."""
+
+    episodes: int = 200
+    seed: int = 0
+    out: Path = Path("docs/results")
+    num_envs: Optional[int] = None
+    checkpoint_dir: Optional[Path] = None
+    max_episode_steps: int = 2000
+    object_dir: Optional[str] = None
+
+
+def table(args: Table) -> dict:
+    from tandem3d_ms.table import make_table
+
+    return make_table(list(args.methods), list(args.noises), args.episodes, args.seed, args.out,
+                      num_envs=args.num_envs, checkpoint_dir=args.checkpoint_dir,
+                      max_episode_steps=args.max_episode_steps, object_dir=args.object_dir)
+
+
+def run_noise_sweep(args: NoiseSweep) -> dict:
+    from tandem3d_ms.table import noise_sweep
+
+    return noise_sweep(args.episodes, args.seed, out=args.out, num_envs=args.num_envs,
+                       checkpoint_dir=args.checkpoint_dir, max_episode_steps=args.max_episode_steps,
+                       object_dir=args.object_dir)
+
+
 def main() -> None:
     from tandem3d_ms.train.ppo import Args as Train, train
 
@@ -251,6 +307,8 @@ def main() -> None:
         "eval": (Eval, run_eval),
         "render": (Render, render),
         "export": (Export, export),
+        "table": (Table, table),
+        "noise-sweep": (NoiseSweep, run_noise_sweep),
     }
     args = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in commands.items()},
                                                  prog="tandem3d")

@@ -112,29 +112,45 @@ def cloud_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_poi
     return torch.from_numpy(clouds), torch.from_numpy(mask), torch.from_numpy(labels)
 
 
-def step_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_points: int
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Random demonstration steps: (explorer points (B, P + 1, 7), mask, actions (B,), returns (B,)).
+def step_inputs(demo: dict, t: int, max_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the explorer saw before move t of a demonstration: the most recent readings (P <= max_points, 6),
+    their ages in steps (P,) and the finger (6,: tip position, axis)."""
+    count = int(demo["counts"][t])
+    first = max(0, count - max_points)
+    # Before move t the env has made t moves; a reading that came after move k has step k.
+    ages = t - demo["reading_steps"][first:count]
+    return demo["readings"][first:count], ages, np.concatenate([demo["tip_pos"][t], demo["tip_axis"][t]])
+
+
+def step_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_points: int, recency: bool = False,
+               guesses: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random demonstration steps: (explorer points (B, P + 1, 7, or 8 with `recency`), mask, actions (B,),
+    returns (B,)).
+
+    With `guesses` (the All-in-one network's 12 moves + one guess per object), a step at or after the one at
+    which `label_returns` found the discriminator sure (``end``) is labelled with the guess 12 + label.
 
     Returns are the ``returns`` arrays `label_returns` wrote (NaN where not yet labelled).
     """
     readings = np.zeros((batch, max_points, 6), np.float32)
     mask = np.zeros((batch, max_points), bool)
+    ages = np.zeros((batch, max_points), np.float32)
     tip = np.zeros((batch, 6), np.float32)
     actions = np.zeros(batch, np.int64)
     returns = np.full(batch, np.nan, np.float32)
     for b in range(batch):
         demo = demos[rng.integers(len(demos))]
         t = int(rng.integers(len(demo["actions"])))
-        count = int(demo["counts"][t])
-        cloud = demo["readings"][max(0, count - max_points):count]
-        readings[b, :len(cloud)], mask[b, :len(cloud)] = cloud, True
-        tip[b] = np.concatenate([demo["tip_pos"][t], demo["tip_axis"][t]])
+        cloud, cloud_ages, tip[b] = step_inputs(demo, t, max_points)
+        readings[b, :len(cloud)], ages[b, :len(cloud)], mask[b, :len(cloud)] = cloud, cloud_ages, True
         actions[b] = demo["actions"][t]
+        if guesses and 0 < demo.get("end", 0) <= t:
+            actions[b] = 12 + demo["label"]
         if "returns" in demo:
             returns[b] = demo["returns"][t]
     points, point_mask = explorer_points(torch.from_numpy(readings), torch.from_numpy(mask),
-                                         torch.from_numpy(tip[:, :3]), torch.from_numpy(tip[:, 3:]))
+                                         torch.from_numpy(tip[:, :3]), torch.from_numpy(tip[:, 3:]),
+                                         torch.from_numpy(ages) if recency else None)
     width = 1 + max(1, int(mask.sum(1).max()))
     return points[:, :width], point_mask[:, :width], torch.from_numpy(actions), torch.from_numpy(returns)
 
@@ -178,12 +194,13 @@ def label_returns(discriminator: Discriminator, demos: list[dict], threshold: fl
     """Write each demonstration's per-step discounted return into ``demo["returns"]``: the paper's reward
     (1 at the step the discriminator would end the episode) plus `touch_reward` per step whose reading is
     novel (`novel_readings`) up to the end.  Steps after the end, and episodes that do not end, get NaN
-    (no target).  Returns the share of demonstrations that end."""
+    (no target); ``demo["end"]`` is that step (0: none).  Returns the share of demonstrations that end."""
     ended = 0
     for demo in demos:
         steps = len(demo["actions"])
         returns = np.full(steps, np.nan, np.float32)
         end, _ = end_step(discriminator, demo, threshold, max_points)
+        demo["end"] = 0 if end is None else end
         if end is not None:
             ended += 1
             rewards = np.zeros(end)

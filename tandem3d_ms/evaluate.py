@@ -11,20 +11,27 @@ import os
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state
 from tandem3d_ms.models import Discriminator, Explorer
 from tandem3d_ms.objects import YCB10
-from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch, make_recognition_envs
 
 
-def load_agent(checkpoint: str | Path) -> tuple[Explorer, Discriminator, dict]:
-    data = load_checkpoint(checkpoint, require=("explorer", "discriminator"))
-    explorer, discriminator = Explorer(), Discriminator()
+def load_agent(checkpoint: str | Path, all_in_one: bool = False) -> tuple[Explorer, Discriminator | None, dict]:
+    """A checkpoint's explorer and discriminator (an all-in-one checkpoint has no discriminator: None)."""
+    data = load_checkpoint(checkpoint, require=("explorer",) if all_in_one else ("explorer", "discriminator"))
+    num_actions = int(data.get("num_actions", 12))
+    if all_in_one and num_actions <= 12:
+        raise ValueError(f"{checkpoint}: an explorer with {num_actions} actions; an all-in-one checkpoint has 12 "
+                         "moves plus one guess per object")
+    explorer = Explorer(num_actions=num_actions, recency=bool(data.get("explorer_recency", False)))
     load_state(explorer, data["explorer"], "explorer", checkpoint)
-    load_state(discriminator, data["discriminator"], "discriminator", checkpoint)
-    return explorer.eval(), discriminator.eval(), data
+    discriminator = None
+    if not all_in_one:
+        discriminator = Discriminator()
+        load_state(discriminator, data["discriminator"], "discriminator", checkpoint)
+        discriminator.eval()
+    return explorer.eval(), discriminator, data
 
 
 def summarise(episodes: list[dict], object_names=YCB10) -> dict:
@@ -33,9 +40,11 @@ def summarise(episodes: list[dict], object_names=YCB10) -> dict:
     points = np.array([e["points"] for e in episodes], dtype=float)
     confusion = np.zeros((k, k), dtype=int)
     for e in episodes:
-        confusion[e["object_id"], e["prediction"]] += 1
-    per_object = {name: {"episodes": int(confusion[i].sum()),
-                         "accuracy": float(confusion[i, i] / confusion[i].sum()) if confusion[i].sum() else None}
+        if e["prediction"] >= 0:  # an all-in-one episode that never guessed has none
+            confusion[e["object_id"], e["prediction"]] += 1
+    counts = np.bincount([e["object_id"] for e in episodes], minlength=k)
+    per_object = {name: {"episodes": int(counts[i]),
+                         "accuracy": float(confusion[i, i] / counts[i]) if counts[i] else None}
                   for i, name in enumerate(object_names)}
     return dict(episodes=len(episodes), success_rate=float(np.mean([e["success"] for e in episodes])),
                 actions_mean=float(actions.mean()), actions_std=float(actions.std()),
@@ -47,43 +56,12 @@ def summarise(episodes: list[dict], object_names=YCB10) -> dict:
 def evaluate(checkpoint: str | Path, noise: str = "low", episodes: int = 1000, seed: int = 0,
              num_envs: int | None = None, threshold: float | None = None, object_dir: str | None = None,
              max_episode_steps: int = 2000, greedy: bool = False, progress: bool = True, **noise_kwargs) -> dict:
-    explorer, discriminator, data = load_agent(checkpoint)
-    threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
-    max_points = int(data.get("max_points", MAX_POINTS))
-    num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
-    state = discriminator.state_dict()
-    envs = make_recognition_envs(num_envs, threshold, max_points, noise=noise, object_dir=object_dir,
-                                 max_episode_steps=max_episode_steps, **noise_kwargs)
-    envs.call("set_discriminator_state", state)
-    generator = torch.Generator().manual_seed(seed)
-    obs, _ = envs.reset(seed=[seed + i for i in range(num_envs)])
-    results: list[dict] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    """A TANDEM3D checkpoint (explorer + discriminator) over `episodes` recognition episodes."""
+    from tandem3d_ms.methods import evaluate_method
 
-        bar = tqdm(total=episodes, unit="episode", dynamic_ncols=True)
-    while len(results) < episodes:
-        points, mask = explorer_batch(obs, max_points)
-        with torch.no_grad():
-            logits, _ = explorer(points, mask)
-        action = logits.argmax(-1) if greedy else torch.distributions.Categorical(logits=logits).sample()
-        obs, _, terminated, truncated, info = envs.step(action.numpy())
-        for i in np.flatnonzero(np.logical_or(terminated, truncated)):
-            final = info["final_info"]
-            results.append(dict(object_id=int(final["object_id"][i]), prediction=int(final["prediction"][i]),
-                                success=bool(final["success"][i]), terminated=bool(terminated[i]),
-                                actions=int(final["count_steps"][i]), points=int(final["num_readings"][i])))
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.3f}")
-    if bar is not None:
-        bar.close()
-    envs.close()
-    summary = summarise(results[:episodes])
-    summary.update(checkpoint=str(checkpoint), noise=noise, seed=seed, num_envs=num_envs, threshold=threshold,
-                   greedy=greedy, **{k: float(v) for k, v in noise_kwargs.items()})
-    return summary
+    return evaluate_method("tandem3d", noise, episodes, seed, num_envs, checkpoint=checkpoint, threshold=threshold,
+                           object_dir=object_dir, max_episode_steps=max_episode_steps, greedy=greedy,
+                           progress=progress, **noise_kwargs)
 
 
 def table_row(summary: dict) -> str:

@@ -240,3 +240,165 @@ class NotGoBackExplorer:
 
 
 EXPLORERS["not-go-back"] = NotGoBackExplorer
+
+
+def _entropy(probs: np.ndarray) -> np.ndarray:
+    return -(probs * np.log(np.clip(probs, 1e-12, None))).sum(-1)
+
+
+class InfoGainExplorer:
+    """The paper's Info-gain heuristic: among the moves to a finger pose not visited yet, the one whose
+    assumed outcome, a reading at the apex of the fingertip hemisphere after the move (normal against the
+    finger's axis), would lower the discriminator's entropy most: argmax H(p) - H(p_c).  A random move when
+    every target has been visited.  `discriminator` is a ``models.Discriminator`` (or anything with its
+    forward: readings (B, N, 6) and mask -> logits)."""
+
+    def __init__(self, discriminator=None, seed: int | None = None, max_points: int = 64):
+        self.discriminator = discriminator
+        self.rng = np.random.default_rng(seed)
+        self.max_points = max_points
+        self.visited: set[tuple] = set()
+
+    def reset(self) -> None:
+        self.visited = set()
+
+    def set_discriminator(self, discriminator) -> None:
+        self.discriminator = discriminator
+
+    def hypotheses(self, obs: dict, actions: list[int]) -> np.ndarray:
+        """(len(actions), 6) the reading each move is assumed to give: apex after the move, normal -axis."""
+        from scipy.spatial.transform import Rotation
+
+        pose = np.asarray(obs["finger_pose"], dtype=float)
+        rotation = _pose_rotation(pose)
+        out = np.zeros((len(actions), 6))
+        for row, action in enumerate(actions):
+            axis, sign = (action % 6) // 2, 1.0 if action % 2 == 0 else -1.0
+            position, turned = pose[:3].copy(), rotation
+            if action < 6:
+                position[axis] += sign * 0.01
+            else:
+                turn = np.zeros(3)
+                turn[axis] = sign * np.deg2rad(15.0)
+                turned = Rotation.from_rotvec(turn) * rotation
+            out[row, :3], out[row, 3:] = position, turned.as_matrix()[:, 2]  # the tip axis is -z of the finger
+        return out
+
+    def gains(self, obs: dict, actions: list[int]) -> np.ndarray:
+        """(len(actions),) H(p) - H(p_c) for each move's assumed reading."""
+        import torch
+
+        count = int(obs["num_readings"])
+        readings = np.asarray(obs["readings"], dtype=np.float32)[max(0, count - self.max_points + 1):count]
+        clouds = np.zeros((len(actions) + 1, len(readings) + 1, 6), np.float32)
+        mask = np.zeros(clouds.shape[:2], bool)
+        clouds[:, :len(readings)], mask[:, :len(readings)] = readings, True
+        clouds[1:, -1], mask[1:, -1] = self.hypotheses(obs, actions), True  # row 0: the cloud as it is
+        with torch.no_grad():
+            probs = self.discriminator(torch.from_numpy(clouds), torch.from_numpy(mask)).softmax(-1).numpy()
+        return _entropy(probs[0]) - _entropy(probs[1:])
+
+    def act(self, obs: dict) -> int:
+        pose = np.asarray(obs["finger_pose"], dtype=float)
+        self.visited.add(pose_key(pose))
+        fresh = [a for a, target in enumerate(lattice_targets(pose)) if target not in self.visited]
+        if not fresh:
+            return int(self.rng.integers(12))
+        gains = self.gains(obs, fresh)
+        best = np.flatnonzero(gains >= gains.max() - 1e-9)
+        return int(fresh[int(self.rng.choice(best))])
+
+
+EXPLORERS["info-gain"] = InfoGainExplorer
+
+
+class ContourExplorer:
+    """Edge-following as a function of the observation alone (no memory), so a network that reads the same
+    observation, with each reading's recency (``models.Explorer(recency=True)``), can imitate it exactly and
+    be corrected on the states it visits itself (DAgger).
+
+    The newest reading and the steps since it came decide the move:
+
+    * none yet: down;
+    * on top (normal up): lift, slide `slide_steps` along a horizontal direction (turned by 90 degrees every
+      3 top readings in a row, in case a slide is blocked), probe down; once a probe misses, go down to
+      `drop` below that top reading and press back towards the object;
+    * on a side: back off along the normal, one step along the tangent (counter-clockwise seen from above),
+      then press against the normal, turning the press by 90 degrees every 2 misses; every
+      `readings_per_level`-th side reading it goes `drop` lower instead of along the tangent;
+    * lost (`lost_after` presses without a touch): back towards the readings' centre, then down.
+
+    With probability `epsilon` a move is uniformly random instead (demonstrations that visit more states).
+    """
+
+    def __init__(self, seed: int | None = None, drop: float = 0.02, slide_steps: int = 2, readings_per_level: int = 8,
+                 lost_after: int = 8, epsilon: float = 0.0):
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon={epsilon!r}; expected a probability in [0, 1]")
+        self.rng = np.random.default_rng(seed)
+        self.drop, self.slide_steps, self.readings_per_level = drop, slide_steps, readings_per_level
+        self.lost_after, self.epsilon = lost_after, epsilon
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: dict) -> int:
+        action = self.expert_action(obs)
+        if self.epsilon and self.rng.random() < self.epsilon:
+            action = int(self.rng.integers(12))
+        return action
+
+    def expert_action(self, obs: dict) -> int:
+        """The move for this observation (deterministic)."""
+        count = int(obs["num_readings"])
+        if count == 0:
+            return DOWN
+        readings = np.asarray(obs["readings"], dtype=float)[:count]
+        reading, tip = readings[-1], np.asarray(obs["tip_pos"], dtype=float)
+        age = int(obs["steps"]) - int(np.asarray(obs["reading_steps"])[count - 1])
+        if reading[5] >= 0.7:
+            return self._off_the_top(readings, reading, tip, age)
+        normal = reading[3:5] / max(float(np.linalg.norm(reading[3:5])), 1e-9)
+        normal = np.array([normal[0], normal[1], 0.0]) if np.linalg.norm(reading[3:5]) > 1e-6 else np.array([1.0, 0, 0])
+        if age == 0:
+            return _horizontal_action(normal)  # back off
+        sides = int((np.abs(readings[:, 5]) < 0.7).sum())
+        down_steps = int(round(self.drop / 0.01)) if sides % self.readings_per_level == 0 else 0
+        if down_steps:  # this level is done: down instead of along the tangent
+            if age <= down_steps:
+                return DOWN
+            presses = age - down_steps - 1
+        else:
+            if age == 1:
+                return _horizontal_action(_turn(normal, 1))
+            presses = age - 2
+        if presses >= self.lost_after:
+            return self._back_to_the_object(readings, tip)
+        return _horizontal_action(_turn(-normal, presses // 2))
+
+    def _off_the_top(self, readings, reading, tip, age) -> int:
+        tops = 0
+        for row in readings[::-1]:
+            if row[5] < 0.7:
+                break
+            tops += 1
+        slide = _turn(np.array([1.0, 0.0, 0.0]), (tops - 1) // 3)
+        if age == 0:
+            return UP
+        if age <= self.slide_steps:
+            return _horizontal_action(slide)
+        if age == self.slide_steps + 1:
+            return DOWN  # probe: a touch means still on top
+        if age > self.slide_steps + 1 + int(round(self.drop / 0.01)) + self.lost_after:
+            return self._back_to_the_object(readings, tip)
+        if tip[2] > reading[2] - self.drop + 0.005:
+            return DOWN
+        return _horizontal_action(-slide)
+
+    def _back_to_the_object(self, readings, tip) -> int:
+        offset = readings[:, :3].mean(0) - tip
+        offset[2] = 0.0
+        return _horizontal_action(offset) if np.linalg.norm(offset) > 0.01 else DOWN
+
+
+EXPLORERS["contour"] = ContourExplorer

@@ -2,7 +2,7 @@
 
 Each object is 1,000 evenly spaced surface points (trimesh).  A cloud of readings is registered to every
 object with trimesh's ICP from 36 initial yaws in [0, 360) (each starting with the centroids aligned); an
-object's error is the smallest final ICP cost over the yaws.  Objects whose error is below a threshold
+object's error is the smallest root-mean-square distance (metres) after ICP over the yaws.  Objects whose error is below a threshold
 match, the threshold decaying linearly with the episode's steps (5e-3, minus 5e-5 per step); the
 probability is spread equally over the matches (uniform when none matches).
 """
@@ -11,14 +11,27 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, RecognitionWrapper
+
+
+def even_surface_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np.ndarray:
+    """`count` evenly spaced surface points: trimesh's rejection sampling returns fewer than asked for, so ask
+    for more until there are enough, then keep `count` of them."""
+    asked = count
+    while True:
+        cloud, _ = trimesh.sample.sample_surface_even(mesh, asked, seed=seed)
+        if len(cloud) >= count:
+            keep = np.random.default_rng(seed).choice(len(cloud), count, replace=False)
+            return np.asarray(cloud, dtype=np.float64)[np.sort(keep)]
+        asked = int(asked * 1.5 * count / max(len(cloud), 1)) + 1
+
 
 class ICPDiscriminator:
     def __init__(self, meshes: list[trimesh.Trimesh], points: int = 1000, yaws: int = 36, seed: int = 0,
                  threshold: float = 5e-3, decay: float = 5e-5, max_iterations: int = 20):
         self.clouds = []
         for mesh in meshes:
-            cloud, _ = trimesh.sample.sample_surface_even(mesh, points, seed=seed)
-            self.clouds.append(np.asarray(cloud, dtype=np.float64))
+            self.clouds.append(even_surface_points(mesh, points, seed))
         self.yaws = np.linspace(0.0, 2 * np.pi, yaws, endpoint=False)
         self.threshold, self.decay, self.max_iterations = threshold, decay, max_iterations
         self.num_objects = len(self.clouds)
@@ -40,13 +53,44 @@ class ICPDiscriminator:
                 _, _, cost = trimesh.registration.icp(positions, cloud, initial=initial,
                                                       max_iterations=self.max_iterations, scale=False,
                                                       reflection=False)
-                errors[k] = min(errors[k], float(cost))
+                # trimesh's cost is the mean squared coordinate error; the error is the root-mean-square
+                # distance to the nearest object point, in metres, which the threshold is read in.
+                errors[k] = min(errors[k], float(np.sqrt(3.0 * cost)))
         return errors
 
     def probabilities(self, positions: np.ndarray, step: int) -> np.ndarray:
         """(K,) equal probability over the objects matching within the threshold at this step."""
-        errors = self.errors(positions)
+        return self.match_probabilities(self.errors(positions), step)
+
+    def match_probabilities(self, errors: np.ndarray, step: int) -> np.ndarray:
+        """(K,) equal probability over the objects whose `errors` are within the threshold at this step."""
         matches = errors < max(self.threshold - self.decay * step, 0.0)
         if not matches.any():
             return np.full(self.num_objects, 1.0 / self.num_objects)
         return matches / matches.sum()
+
+
+class ICPRecognitionWrapper(RecognitionWrapper):
+    """`RecognitionWrapper` with the ICP discriminator over the env's own object meshes.  An object's ICP
+    error depends on the cloud only, so it is computed once per new cloud; the matches depend on the step
+    (the threshold decays), so the belief is renewed every step.  Past the step where the threshold reaches
+    0 nothing can match, and no ICP runs."""
+
+    def __init__(self, env, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS, **icp_kwargs):
+        meshes = [asset.surface for asset in env.unwrapped.object_assets]
+        super().__init__(env, ICPDiscriminator(meshes, **icp_kwargs), threshold, max_points)
+        self._errors = np.full(self.discriminator.num_objects, np.inf)
+
+    def set_discriminator_state(self, state: dict) -> None:
+        raise TypeError("the ICP discriminator has no weights to load")
+
+    def _recognise(self, obs: dict) -> tuple[int, float]:
+        count, step = int(obs["num_readings"]), int(obs["steps"])
+        icp = self.discriminator
+        if count != self._last_count:
+            self._last_count = count
+            self._errors = np.full(icp.num_objects, np.inf)
+            if count and icp.threshold - icp.decay * step > 0:
+                self._errors = icp.errors(np.asarray(obs["readings"])[max(0, count - self.max_points):count, :3])
+        probs = icp.match_probabilities(self._errors, step)
+        return int(np.argmax(probs)), float(probs.max())

@@ -144,13 +144,22 @@ class Discriminator(nn.Module):
         return probs, prediction, confidence
 
 
+RECENCY_STEPS = 8.0  # a reading's recency is exp(-age / RECENCY_STEPS), age in steps (0: the last move's)
+
+
 class Explorer(nn.Module):
     """Readings plus one point for the finger (tip, axis in the normal slot), with a flag bit (7-d points),
-    through its own PointNet++ to an actor (12 logits) and a critic."""
+    through its own PointNet++ to an actor (12 logits) and a critic.
 
-    def __init__(self, num_actions: int = 12):
+    With ``recency`` every point gets one more feature (8-d points): exp(-age / RECENCY_STEPS) for a reading
+    and, for the finger, that of the newest reading (0 before any).  A cloud is a set, so without it the
+    explorer cannot tell which reading just came, which a contour-following move depends on.
+    """
+
+    def __init__(self, num_actions: int = 12, recency: bool = False):
         super().__init__()
-        self.encoder = PointNet2(in_features=4)
+        self.recency = bool(recency)
+        self.encoder = PointNet2(in_features=4 + self.recency)
         self.actor = mlp([1024, 256, 128, num_actions], last_activation=False)
         self.critic = mlp([1024, 256, 128, 1], last_activation=False)
         nn.init.orthogonal_(self.actor[-1].weight, 0.01)  # near-uniform first policy (CleanRL)
@@ -162,9 +171,17 @@ class Explorer(nn.Module):
 
 
 def explorer_points(readings: torch.Tensor, mask: torch.Tensor, tip_pos: torch.Tensor,
-                    tip_axis: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B, N, 6) readings + finger -> (B, N + 1, 7) explorer points (flag 1 marks the finger) and mask."""
+                    tip_axis: torch.Tensor, ages: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, N, 6) readings + finger -> (B, N + 1, 7) explorer points (flag 1 marks the finger) and mask.
+
+    With `ages` (B, N: steps since each reading) the points are (B, N + 1, 8), the last feature the
+    recency of `Explorer`.
+    """
     flags = torch.zeros(*readings.shape[:2], 1, dtype=readings.dtype, device=readings.device)
     finger = torch.cat([tip_pos, tip_axis, torch.ones_like(tip_pos[:, :1])], dim=-1)[:, None]
     points = torch.cat([finger, torch.cat([readings, flags], dim=-1)], dim=1)
+    if ages is not None:
+        recency = torch.exp(-ages.to(readings.dtype) / RECENCY_STEPS) * mask
+        newest = recency.max(1, keepdim=True).values if recency.shape[1] else recency.new_zeros(len(recency), 1)
+        points = torch.cat([points, torch.cat([newest, recency], dim=1)[..., None]], dim=-1)
     return points, torch.cat([torch.ones_like(mask[:, :1]), mask], dim=1)

@@ -20,11 +20,13 @@ MAX_POINTS = 128  # the networks read the most recent readings, up to this many
 
 def readings_batch(readings: np.ndarray, counts: np.ndarray, max_points: int = MAX_POINTS
                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Observation buffers (B, R, 6) with counts (B,) -> the most recent readings (B, P, 6) and a mask."""
+    """Observation buffers (B, R, 6) with counts (B,) -> the most recent readings (B, P, 6) and a mask.
+
+    Any per-reading buffer (B, R, C) works the same way."""
     readings = np.asarray(readings, dtype=np.float32)
     counts = np.minimum(np.asarray(counts).reshape(-1).astype(int), readings.shape[1])
     width = max(1, min(max_points, int(counts.max()) if len(counts) else 1))
-    out = np.zeros((readings.shape[0], width, 6), dtype=np.float32)
+    out = np.zeros((readings.shape[0], width, *readings.shape[2:]), dtype=np.float32)
     mask = np.zeros((readings.shape[0], width), dtype=bool)
     for i, n in enumerate(counts):
         take = min(n, width)
@@ -42,7 +44,8 @@ class RecognitionWrapper(gym.Wrapper):
         if not 0.0 < threshold <= 1.0:
             raise ValueError(f"threshold={threshold!r}; expected a confidence in (0, 1]")
         self.discriminator = discriminator if discriminator is not None else Discriminator()
-        self.discriminator.eval()
+        if isinstance(self.discriminator, torch.nn.Module):
+            self.discriminator.eval()
         self.threshold, self.max_points = threshold, max_points
         self._last_count = -1
         self._belief = (0, 0.0)
@@ -81,27 +84,82 @@ class RecognitionWrapper(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def explorer_batch(obs: dict, max_points: int = MAX_POINTS, width: int | None = None
+def explorer_batch(obs: dict, max_points: int = MAX_POINTS, width: int | None = None, recency: bool = False
                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batched observations -> explorer points (B, P + 1, 7) and mask (finger point first).
+    """Batched observations -> explorer points (B, P + 1, 7, or 8 with `recency`) and mask (finger point first).
 
     `width` fixes P (for rollout storage); by default it is the longest cloud in the batch.
     """
     readings, mask = readings_batch(obs["readings"], obs["num_readings"], max_points)
+    ages = None
+    if recency:
+        # The same most-recent columns as the readings: steps since each reading came.
+        steps, _ = readings_batch(np.asarray(obs["reading_steps"])[..., None], obs["num_readings"], max_points)
+        ages = torch.as_tensor(np.asarray(obs["steps"], np.float32).reshape(-1, 1)) - steps[..., 0]
     if width is not None and readings.shape[1] < width:
         pad = width - readings.shape[1]
         readings = torch.cat([readings, readings.new_zeros(readings.shape[0], pad, 6)], 1)
         mask = torch.cat([mask, mask.new_zeros(mask.shape[0], pad)], 1)
+        if ages is not None:
+            ages = torch.cat([ages, ages.new_zeros(ages.shape[0], pad)], 1)
     tip_pos = torch.as_tensor(np.asarray(obs["tip_pos"], dtype=np.float32))
     tip_axis = torch.as_tensor(np.asarray(obs["tip_axis"], dtype=np.float32))
-    return explorer_points(readings, mask, tip_pos, tip_axis)
+    return explorer_points(readings, mask, tip_pos, tip_axis, ages)
+
+
+class AllInOneWrapper(gym.Wrapper):
+    """The paper's All-in-one episode: actions 0-11 move the finger, action 12 + k guesses object k, which ends
+    the episode (reward 1 when right).  An episode truncated without a guess has prediction -1 (a failure).
+    Wraps a ``CPUGymWrapper``-wrapped TactileRecognize-v0."""
+
+    def __init__(self, env: gym.Env, num_objects: int = 10):
+        super().__init__(env)
+        self.num_moves = int(env.action_space.n)
+        self.action_space = gym.spaces.Discrete(self.num_moves + num_objects)
+        self._last = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        info["prediction"], info["confidence"] = -1, 0.0
+        self._last = (obs, info)
+        return obs, info
+
+    def step(self, action):
+        if isinstance(action, (bool, np.bool_)) or np.ndim(action) != 0 or int(action) != action \
+                or not 0 <= int(action) < self.action_space.n:
+            raise ValueError(f"action={action!r}; expected an integer in [0, {self.action_space.n})")
+        action = int(action)
+        if action < self.num_moves:
+            obs, _, terminated, truncated, info = self.env.step(action)
+            info["prediction"], info["confidence"] = -1, 0.0
+            if terminated or truncated:
+                info["success"] = False
+            self._last = (obs, info)
+            return obs, 0.0, terminated, truncated, info
+        obs, info = self._last
+        info = dict(info, prediction=action - self.num_moves, confidence=1.0, new_reading=False)
+        for flag in ("touched_object", "touched_mount", "touched_table", "fake_reading", "blocked", "out_of_bounds"):
+            if flag in info:
+                info[flag] = False  # a guess moves nothing
+        info["success"] = info["prediction"] == int(info["object_id"])
+        return obs, float(info["success"]), True, False, info
 
 
 def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS,
-                          **env_kwargs) -> gym.vector.VectorEnv:
-    """Worker processes of recognition episodes; each worker holds a discriminator, loaded afterwards with
-    ``envs.call("set_discriminator_state", state_dict)``."""
+                          recogniser: str = "network", **env_kwargs) -> gym.vector.VectorEnv:
+    """Worker processes of recognition episodes.  `recogniser`: "network" (each worker holds a
+    discriminator, loaded afterwards with ``envs.call("set_discriminator_state", state_dict)``), "icp"
+    (``icp.ICPRecognitionWrapper``) or "none" (`AllInOneWrapper`: the explorer guesses)."""
     from tandem3d_ms.vector import make_vec_env
 
-    return make_vec_env(num_envs, wrap=lambda env: RecognitionWrapper(env, Discriminator(), threshold, max_points),
-                        **env_kwargs)
+    if recogniser == "network":
+        wrap = lambda env: RecognitionWrapper(env, Discriminator(), threshold, max_points)  # noqa: E731
+    elif recogniser == "icp":
+        from tandem3d_ms.icp import ICPRecognitionWrapper
+
+        wrap = lambda env: ICPRecognitionWrapper(env, threshold, max_points)  # noqa: E731
+    elif recogniser == "none":
+        wrap = AllInOneWrapper
+    else:
+        raise ValueError(f"recogniser={recogniser!r}; expected 'network', 'icp' or 'none'")
+    return make_vec_env(num_envs, wrap=wrap, **env_kwargs)

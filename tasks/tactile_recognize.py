@@ -272,6 +272,7 @@ class TactileRecognizeEnv(BaseEnv):
         self.agent.teleport(self.finger_pos, self.finger_rot)
         self.readings = np.zeros((self.max_readings, 6), dtype=np.float32)
         self.true_readings = np.zeros((self.max_readings, 6), dtype=np.float32)
+        self.reading_steps = np.zeros(self.max_readings, dtype=np.int32)
         self.num_readings = 0
         self.new_reading = False
         self.last_move = dict(blocked=False, out_of_bounds=False, touched_object=False, touched_mount=False,
@@ -446,7 +447,9 @@ class TactileRecognizeEnv(BaseEnv):
             if self.num_readings >= self.max_readings:
                 self.readings[:-1] = self.readings[1:]
                 self.true_readings[:-1] = self.true_readings[1:]
+                self.reading_steps[:-1] = self.reading_steps[1:]
             self.readings[slot] = reading
+            self.reading_steps[slot] = self.counts["steps"]
             # A fake reading has no true counterpart: its row in true_readings is NaN.
             self.true_readings[slot] = np.nan if true_reading is None else true_reading
             if self.markers:
@@ -487,4 +490,8 @@ class TactileRecognizeEnv(BaseEnv):
             tip_axis=torch.from_numpy(self.tip_axis()[None].astype(np.float32)),
             finger_pose=torch.from_numpy(self.finger_pose()[None].astype(np.float32)),
             new_reading=torch.from_numpy(np.array([self.new_reading])),
+            # When each reading came (the step count, from 1, after its move) and the steps so far: how
+            # recent a reading is, which an unordered cloud cannot tell.
+            reading_steps=torch.from_numpy(self.reading_steps[None].copy()),
+            steps=torch.from_numpy(np.array([self.counts["steps"]], dtype=np.int32)),
         )

@@ -6,8 +6,10 @@ import torch
 
 from conftest import make_env, requires_objects
 from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
-                                        save_demonstrations, step_batch)
-from tandem3d_ms.explorers import EdgeFollowerExplorer
+                                        save_demonstrations, step_batch, step_inputs)
+from tandem3d_ms.explorers import EdgeFollowerExplorer, InfoGainExplorer, lattice_targets
+from tandem3d_ms.models import RECENCY_STEPS, explorer_points
+from tandem3d_ms.recognition import explorer_batch
 
 
 @requires_objects
@@ -123,3 +125,55 @@ def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
         assert not info["blocked"]
         assert pose_key(moved["finger_pose"]) == start[action]
         obs, _ = env.reset(seed=4)
+
+
+@requires_objects
+def test_recency_inputs_from_demonstrations_equal_the_envs():
+    """The explorer's 8-d input (with each reading's recency) is the same whether built from a recorded
+    demonstration (behaviour cloning) or from the env's observation (rollouts and evaluation)."""
+    demo = record_demonstrations(1, steps=60, num_workers=1, seed=5, noise="low")[0]
+    env = make_env(noise="low", max_episode_steps=100)
+    obs, _ = env.reset(seed=5 * 1000 * 100_000)  # the seed record_demonstrations gives worker 0, episode 0
+    compared = 0
+    for t, action in enumerate(demo["actions"]):
+        cloud, ages, tip = step_inputs(demo, t, max_points=8)
+        if len(cloud):
+            expected, expected_mask = explorer_points(
+                torch.from_numpy(cloud[None]), torch.ones(1, len(cloud), dtype=torch.bool),
+                torch.from_numpy(tip[None, :3]), torch.from_numpy(tip[None, 3:]), torch.from_numpy(ages[None]))
+            points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, 8, recency=True)
+            assert points.shape[-1] == 8 and torch.equal(mask, expected_mask)
+            torch.testing.assert_close(points, expected)
+            # The newest reading's recency is exp(-steps since it came / RECENCY_STEPS), and the finger's too.
+            since = int(obs["steps"]) - int(obs["reading_steps"][int(obs["num_readings"]) - 1])
+            assert np.isclose(float(points[0, -1, 7]), np.exp(-since / RECENCY_STEPS), atol=1e-6)
+            assert np.isclose(float(points[0, 0, 7]), np.exp(-since / RECENCY_STEPS), atol=1e-6)
+            compared += 1
+        obs, _, _, _, _ = env.step(int(action))
+        if obs["new_reading"]:
+            assert int(obs["reading_steps"][int(obs["num_readings"]) - 1]) == int(obs["steps"]) == t + 1
+    env.close()
+    assert compared >= 20
+
+
+class ScoreDiscriminator(torch.nn.Module):
+    """Object 0's logit grows with a single reading's x + y / 2 + z / 4: the further along it, the surer."""
+
+    def forward(self, readings, mask):
+        score = ((readings[..., 0] + readings[..., 1] / 2 + readings[..., 2] / 4) * mask).sum(1)
+        logits = torch.zeros(len(readings), 10)
+        logits[:, 0] = 50 * score
+        return logits
+
+
+def test_info_gain_picks_the_move_whose_assumed_reading_lowers_entropy_most():
+    explorer = InfoGainExplorer(ScoreDiscriminator(), seed=0)
+    pose = np.array([0.0, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0])
+    obs = dict(finger_pose=pose, readings=np.zeros((4, 6), np.float32), num_readings=0)
+    gains = explorer.gains(obs, list(range(12)))
+    # +x is best, then +y, then +z; the turns keep the apex where it is; -z, -y, -x are worse.
+    assert int(np.argmax(gains)) == 0 and np.argsort(-gains)[:3].tolist() == [0, 2, 4]
+    assert gains[0] > gains[6] and np.allclose(gains[6:], gains[6]) and gains[5] < gains[6]
+    assert explorer.act(obs) == 0
+    explorer.visited.add(lattice_targets(pose)[0])  # +x leads to a visited pose: the next best is +y
+    assert explorer.act(obs) == 2

@@ -40,7 +40,8 @@ def test_episodes_truncate_at_2000_steps(env):
 
 def test_observation_and_info_layout(env):
     obs, info = env.reset(seed=3)
-    assert set(obs) == {"readings", "num_readings", "tip_pos", "tip_axis", "finger_pose", "new_reading"}
+    assert set(obs) == {"readings", "num_readings", "tip_pos", "tip_axis", "finger_pose", "new_reading",
+                        "reading_steps", "steps"}
     assert obs["readings"].shape == (512, 6) and int(obs["num_readings"]) == 0
     np.testing.assert_allclose(obs["tip_pos"], [0, 0, 0.30], atol=1e-6)
     np.testing.assert_allclose(obs["tip_axis"], [0, 0, -1], atol=1e-6)

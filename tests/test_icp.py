@@ -21,6 +21,11 @@ def test_icp_ranks_the_true_object_first_on_its_own_surface_at_a_random_yaw():
         placed = points @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + [0.05, -0.03, 0.01]
         errors = icp.errors(placed)
         assert int(np.argmin(errors)) == label, f"{YCB10[label]}: errors {np.round(errors, 4)}"
-        probs = icp.probabilities(placed, step=98)  # threshold 1e-4: the near-perfect fits only
-        assert np.isclose(probs.sum(), 1.0) and probs[label] == probs.max() > 0.1, np.round(errors, 4)
+        # At the step whose threshold has just fallen below the second-best error, the true object alone
+        # matches; a step earlier more may.
+        second = np.sort(errors)[1]
+        step = int(np.ceil((icp.threshold - second) / icp.decay)) + 1
+        assert icp.threshold - icp.decay * step > errors[label], np.round(errors, 4)
+        probs = icp.match_probabilities(errors, step)
+        assert probs[label] == 1.0 and np.isclose(probs.sum(), 1.0), np.round(errors, 4)
     assert np.allclose(icp.probabilities(np.zeros((0, 3)), step=0), 0.1)

@@ -6,7 +6,7 @@ PPO on that rollout, the discriminator on labelled clouds the explorer collected
 its new weights go to the workers.
 
 Additions over the paper's recipe, each a switch (``--paper`` turns them all off):
-  --demo-episodes      episodes of the scripted touch-seeking explorer recorded before PPO (no networks in
+  --demo-episodes      episodes of a scripted explorer (--demo-explorer) recorded before PPO (no networks in
                        the loop, so hundreds of steps per second): labelled clouds and (input, action) pairs
   --warm-start-steps   discriminator pre-training on the demonstrations' clouds and synthetic touches
   --bc-steps           explorer pre-training on the demonstrations: actor by behaviour cloning, critic on
@@ -14,6 +14,7 @@ Additions over the paper's recipe, each a switch (``--paper`` turns them all off
   --synthetic-fraction, --demo-fraction
                        shares of synthetic / demonstration clouds in each later discriminator batch
   --touch-reward       reward for a step that produced a true reading (the paper's reward stays the objective)
+  --recency            the explorer also reads how recent each reading is
   --init               start both networks from another run's checkpoint (e.g. a high-noise run from the
                        low-noise one)
 
@@ -49,6 +50,13 @@ class Args:
     out: Path = Path("runs/tandem3d")
     """run folder: checkpoints (latest.pt), progress.csv, tensorboard events"""
     noise: Literal["none", "low", "high"] = "low"
+    contact_prob: Optional[float] = None
+    """override the preset's contact noise (probability per step; e.g. 0 for the paper's Edge-follower)"""
+    localization_mean: Optional[float] = None
+    """override the preset's localisation noise (metres)"""
+    all_in_one: bool = False
+    """train the paper's All-in-one baseline instead: one network with 12 moves and 10 guesses, a guess ending
+    the episode (reward 1 when right); the discriminator is then only a teacher for the warm start"""
     seed: int = 0
     num_envs: int = 2
     """worker processes (one env each)"""
@@ -76,12 +84,14 @@ class Args:
     disc_buffer: int = 4000
     """labelled clouds kept from the explorer's episodes"""
     demo_episodes: int = 0
-    """episodes of the scripted touch-seeking explorer recorded before PPO (0: none, the paper's recipe)"""
+    """episodes of the scripted explorer (--demo-explorer) recorded before PPO (0: none, the paper's recipe)"""
     demo_steps: int = 100
     """moves per demonstration episode"""
-    demo_explorer: Literal["edge-follower", "touch-seeking"] = "edge-follower"
+    demo_explorer: Literal["contour", "edge-follower", "touch-seeking", "random", "not-go-back", "info-gain"] = "contour"
+    """scripted explorer of the demonstrations (info-gain uses the discriminator as it is before the warm start,
+    e.g. from --init)"""
     demo_epsilon: float = 0.05
-    """share of uniformly random moves in the demonstrations (edge-follower only)"""
+    """share of uniformly random moves in the demonstrations (contour and edge-follower)"""
     warm_start_steps: int = 400
     """pre-training steps of the discriminator on demonstrations and synthetic touches, its learning rate
     decaying to a tenth, at which co-training continues (0: the paper's recipe)"""
@@ -91,17 +101,33 @@ class Args:
     """share of synthetic clouds in discriminator batches (0: the paper's recipe)"""
     demo_fraction: float = 0.0
     """share of demonstration clouds in discriminator batches after the warm start (0: the paper's recipe)"""
+    dagger_iterations: int = 0
+    """DAgger rounds after behaviour cloning (0: none, the paper's recipe): the explorer runs the recognition
+    episode, the contour expert (``explorers.ContourExplorer``, a function of the observation) labels every
+    state it visits, the explorer learns all labels so far and the discriminator the clouds it collected"""
+    dagger_steps: int = 256
+    """rollout steps per env and DAgger round"""
+    dagger_bc_steps: int = 300
+    """explorer gradient steps per DAgger round (half demonstration steps, half DAgger labels)"""
+    dagger_beta: float = 0.2
+    """share of the expert's own moves executed during DAgger rollouts"""
     demos_from: Optional[Path] = None
     """load demonstrations saved by an earlier run (its demonstrations.pt) instead of recording them"""
     init: Optional[Path] = None
     """start the explorer and discriminator from this checkpoint's weights (optimisers start afresh)"""
+    init_explorer: bool = True
+    """with --init, take the explorer's weights too (False: the discriminator only, e.g. from a run whose
+    explorer had another input)"""
     touch_reward: float = 0.02
     """reward for a step whose true reading lies at least --novelty-radius from every earlier reading (0: the
     paper's recipe); pressing on one spot again earns nothing"""
     novelty_radius: float = 0.01
     """reward for a step with a new true reading (0: the paper's recipe)"""
+    recency: bool = True
+    """give the explorer each reading's recency (``models.Explorer``): a cloud alone does not say which reading
+    just came (False: the paper's 7-d explorer input)"""
     paper: bool = False
-    """the published recipe: no warm start, no synthetic data, no touch reward"""
+    """the published recipe: no warm start, no synthetic data, no touch reward, no recency"""
     checkpoint_every: int = 5
     """iterations between checkpoints"""
     resume: bool = False
@@ -169,6 +195,41 @@ class CloudBuffer:
         self.size, self.cursor = n, int(state["cursor"])
 
 
+def episode_stats(episodes: list[dict]) -> dict:
+    """Mean success, length and readings of finished episodes (NaN when none finished)."""
+    mean = lambda key: float(np.mean([e[key] for e in episodes])) if episodes else float("nan")
+    return dict(success_rate=mean("success"), episode_length=mean("length"), episode_points=mean("points"))
+
+
+class DaggerBuffer:
+    """Explorer inputs the explorer itself visited, with the expert's move for each (all rounds kept)."""
+
+    def __init__(self, capacity: int, width: int, features: int = 8):
+        self.points = torch.zeros(capacity, width, features)
+        self.mask = torch.zeros(capacity, width, dtype=torch.bool)
+        self.actions = torch.zeros(capacity, dtype=torch.long)
+        self.size = 0
+
+    def add(self, points, mask, actions):
+        n = min(len(actions), len(self.actions) - self.size)
+        self.points[self.size:self.size + n] = points[:n, :self.points.shape[1]]
+        self.mask[self.size:self.size + n] = mask[:n, :self.mask.shape[1]]
+        self.actions[self.size:self.size + n] = actions[:n]
+        self.size += n
+
+    def sample(self, generator, n):
+        index = torch.randint(self.size, (n,), generator=generator)
+        return self.points[index], self.mask[index], self.actions[index]
+
+    def state(self):
+        return dict(points=self.points[:self.size].clone(), mask=self.mask[:self.size].clone(),
+                    actions=self.actions[:self.size].clone())
+
+    def load(self, state):
+        self.size = 0
+        self.add(state["points"], state["mask"], state["actions"])
+
+
 def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[float, float]:
     logits = discriminator(*trim(clouds, mask))
     loss = nn.functional.cross_entropy(logits, labels)
@@ -180,8 +241,10 @@ def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[
 
 def train(args: Args) -> Path:
     if args.paper:
-        args = dataclasses.replace(args, demo_episodes=0, warm_start_steps=0, bc_steps=0, synthetic_fraction=0.0,
-                                   demo_fraction=0.0, touch_reward=0.0, init=None)
+        args = dataclasses.replace(args, demo_episodes=0, warm_start_steps=0, bc_steps=0, dagger_iterations=0,
+                                   synthetic_fraction=0.0,
+                                   demo_fraction=0.0, touch_reward=0.0, init=None,
+                                   recency=False)
     for name in ("synthetic_fraction", "demo_fraction"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}; expected a share in [0, 1]")
@@ -191,16 +254,27 @@ def train(args: Args) -> Path:
     if (args.bc_steps > 0 or args.demo_fraction > 0) and args.demo_episodes < 1 and args.demos_from is None:
         raise ValueError(f"--bc-steps={args.bc_steps} / --demo-fraction={args.demo_fraction} need demonstrations: "
                          f"--demo-episodes={args.demo_episodes!r}, expected a positive number")
+    if args.dagger_iterations > 0 and not args.recency:
+        raise ValueError(f"--dagger-iterations={args.dagger_iterations} needs --recency: the contour expert's moves "
+                         "depend on how recent the newest reading is")
+    if args.dagger_iterations > 0 and (args.demo_episodes > 0 or args.demos_from) and args.demo_explorer != "contour":
+        raise ValueError(f"--dagger-iterations={args.dagger_iterations} labels with the contour expert; "
+                         f"--demo-explorer={args.demo_explorer!r} demonstrations would teach another: expected 'contour'")
+    if not 0.0 <= args.dagger_beta <= 1.0:
+        raise ValueError(f"--dagger-beta={args.dagger_beta!r}; expected a share in [0, 1]")
+    if args.total_timesteps < 0:
+        raise ValueError(f"--total-timesteps={args.total_timesteps!r}; expected 0 (no PPO) or more")
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     batch_size = args.num_envs * args.num_steps
     minibatch = batch_size // args.num_minibatches
-    iterations = max(1, args.total_timesteps // batch_size)
+    iterations = 0 if args.total_timesteps == 0 else max(1, args.total_timesteps // batch_size)
     width = args.max_points + 1
 
-    explorer, discriminator = Explorer(), Discriminator()
+    discriminator = Discriminator()
+    explorer = Explorer(num_actions=12 + discriminator.num_objects if args.all_in_one else 12, recency=args.recency)
     optimizer = torch.optim.Adam(explorer.parameters(), lr=args.learning_rate, eps=1e-5)
     disc_optimizer = torch.optim.Adam(discriminator.parameters(), lr=args.disc_learning_rate)
     buffer = CloudBuffer(args.disc_buffer, args.max_points)
@@ -212,9 +286,18 @@ def train(args: Args) -> Path:
         from tandem3d_ms.synthetic import TouchSampler
 
         sampler = TouchSampler([a.surface for a in resolve_objects(YCB10, args.object_dir)], seed=args.seed)
-    noise_model = make_noise(args.noise)
+    noise_kwargs = {k: getattr(args, k) for k in ("contact_prob", "localization_mean") if getattr(args, k) is not None}
+    noise_model = make_noise(args.noise, **noise_kwargs)
+    num_actions = 12 + (discriminator.num_objects if args.all_in_one else 0)
     demos: list[dict] = []
     demo_path = args.out / "demonstrations.pt"
+
+    def demo_explorer_kwargs():
+        if args.demo_explorer in ("contour", "edge-follower"):
+            return dict(epsilon=args.demo_epsilon)
+        if args.demo_explorer == "info-gain":
+            return dict(discriminator=discriminator.eval(), max_points=args.max_points)
+        return {}
 
     def draw_synthetic(n):
         clouds, mask, labels = sampler.sample(rng, n, noise_model, max_points=args.max_points)
@@ -235,7 +318,11 @@ def train(args: Args) -> Path:
             parts.insert(0, sources[0][1](left))
         return [torch.cat(tensors) for tensors in zip(*parts)]
 
-    if args.resume and checkpoint_path.is_file():
+    dagger_path = args.out / "dagger.pt"
+    dagger = DaggerBuffer(args.dagger_iterations * args.dagger_steps * args.num_envs, width)
+    start_round = 1
+    resume_ppo = args.resume and checkpoint_path.is_file()
+    if resume_ppo:
         data = load_checkpoint(checkpoint_path, require=("explorer", "discriminator", "optimizer", "iteration"))
         load_state(explorer, data["explorer"], "explorer", checkpoint_path)
         load_state(discriminator, data["discriminator"], "discriminator", checkpoint_path)
@@ -250,12 +337,28 @@ def train(args: Args) -> Path:
         if args.demo_fraction > 0:
             demos = load_demonstrations(demo_path)
         print(f"resumed from {checkpoint_path} at iteration {start_iteration - 1}, step {global_step}")
+    elif args.resume and dagger_path.is_file():
+        data = load_checkpoint(dagger_path, require=("explorer", "discriminator", "optimizer", "round"))
+        load_state(explorer, data["explorer"], "explorer", dagger_path)
+        load_state(discriminator, data["discriminator"], "discriminator", dagger_path)
+        optimizer.load_state_dict(data["optimizer"])
+        disc_optimizer.load_state_dict(data["disc_optimizer"])
+        buffer.load(data["buffer"])
+        dagger.load(data["dagger"])
+        generator.set_state(data["generator"])
+        torch.set_rng_state(data["torch_rng"])
+        rng = np.random.default_rng(int(data["numpy_seed"]))
+        start_round, global_step = int(data["round"]) + 1, int(data["global_step"])
+        elapsed, history = float(data["elapsed"]), list(json.loads(data["history"]))
+        demos = load_demonstrations(demo_path) if demo_path.is_file() else []
+        print(f"resumed from {dagger_path} at DAgger round {start_round - 1}")
     else:
         if args.init is not None:
             data = load_checkpoint(args.init, require=("explorer", "discriminator"))
-            load_state(explorer, data["explorer"], "explorer", args.init)
+            if args.init_explorer:
+                load_state(explorer, data["explorer"], "explorer", args.init)
             load_state(discriminator, data["discriminator"], "discriminator", args.init)
-            print(f"initialised from {args.init}")
+            print(f"initialised {'both networks' if args.init_explorer else 'the discriminator'} from {args.init}")
         start = time.perf_counter()
         if args.demos_from is not None:
             demos = load_demonstrations(args.demos_from)
@@ -264,8 +367,7 @@ def train(args: Args) -> Path:
         elif args.demo_episodes > 0:
             demos = record_demonstrations(
                 args.demo_episodes, args.demo_steps, args.num_envs, explorer=args.demo_explorer, seed=args.seed,
-                explorer_kwargs=dict(epsilon=args.demo_epsilon) if args.demo_explorer == "edge-follower" else {},
-                noise=args.noise, object_dir=args.object_dir)
+                explorer_kwargs=demo_explorer_kwargs(), noise=args.noise, object_dir=args.object_dir, **noise_kwargs)
             save_demonstrations(demo_path, demos)
             print(f"recorded {len(demos)} demonstrations ({len(demos) * args.demo_steps} env steps) in "
                   f"{time.perf_counter() - start:.0f} s")
@@ -286,7 +388,8 @@ def train(args: Args) -> Path:
                                   args.novelty_radius)
             print(f"the warm-started discriminator ends {ended:.0%} of the demonstrations")
             for step in range(args.bc_steps):
-                points, mask, demo_actions, demo_returns = step_batch(demos, rng, minibatch, args.max_points)
+                points, mask, demo_actions, demo_returns = step_batch(demos, rng, minibatch, args.max_points, args.recency,
+                                                                      guesses=args.all_in_one)
                 logits, value = explorer(points, mask)
                 actor_loss = nn.functional.cross_entropy(logits, demo_actions)
                 known = ~torch.isnan(demo_returns)
@@ -299,32 +402,146 @@ def train(args: Args) -> Path:
                     print(f"explorer behaviour cloning {step + 1}/{args.bc_steps}: actor loss {actor_loss:.3f}, "
                           f"value loss {float(value_loss.detach()):.4f}")
         elapsed += time.perf_counter() - start
-        if demos or args.warm_start_steps > 0:  # the warm-started networks, reusable with --init
-            save_checkpoint(args.out / "pretrained.pt", dict(explorer=explorer.state_dict(),
-                                                             discriminator=discriminator.state_dict(),
-                                                             noise=args.noise, threshold=args.threshold,
-                                                             max_points=args.max_points))
 
-    envs = make_recognition_envs(args.num_envs, args.threshold, args.max_points, noise=args.noise,
-                                 object_dir=args.object_dir, max_episode_steps=args.max_episode_steps)
-    envs.call("set_discriminator_state", discriminator.state_dict())
-    obs, _ = envs.reset(seed=[args.seed * 1000 + start_iteration * 100 + i for i in range(args.num_envs)])
-    next_done = torch.zeros(args.num_envs)
-    points_buf = torch.zeros(args.num_steps, args.num_envs, width, 7)
-    mask_buf = torch.zeros(args.num_steps, args.num_envs, width, dtype=torch.bool)
-    actions = torch.zeros(args.num_steps, args.num_envs, dtype=torch.long)
-    logprobs, rewards, dones, values = (torch.zeros(args.num_steps, args.num_envs) for _ in range(4))
+    envs = make_recognition_envs(args.num_envs, args.threshold, args.max_points,
+                                 recogniser="none" if args.all_in_one else "network", noise=args.noise,
+                                 object_dir=args.object_dir, max_episode_steps=args.max_episode_steps, **noise_kwargs)
+    send_discriminator = lambda: None if args.all_in_one else envs.call(  # noqa: E731
+        "set_discriminator_state", discriminator.state_dict())
+    send_discriminator()
+
+    def observe(obs, info, done, episodes):
+        """Book a step of the vector env: finished episodes' stats, and the labelled cloud after the step of
+        every env that touched or finished, for the discriminator."""
+        final = info.get("final_info", {})
+        step_obs = {k: np.array(v) for k, v in obs.items()}
+        labels = np.asarray(info["object_id"]).copy()
+        for i in np.flatnonzero(done):
+            for key in ("readings", "num_readings"):
+                step_obs[key][i] = info["final_obs"][i][key]
+            labels[i] = final["object_id"][i]
+            episodes.append(dict(success=bool(final["success"][i]), length=int(final["count_steps"][i]),
+                                 points=int(final["num_readings"][i])))
+        fresh = np.flatnonzero((np.asarray(step_obs["num_readings"]) > 0) & (np.asarray(info["touched_object"]) | done))
+        if len(fresh):
+            clouds, cloud_mask = readings_batch(step_obs["readings"][fresh], step_obs["num_readings"][fresh],
+                                                args.max_points)
+            buffer.add(clouds, cloud_mask, labels[fresh])
+
+    def discriminator_updates(count):
+        sources = [(1.0, lambda n: buffer.sample(generator, n))]
+        if sampler is not None and args.synthetic_fraction > 0:
+            sources.append((args.synthetic_fraction, draw_synthetic))
+        if demos and args.demo_fraction > 0:
+            sources.append((args.demo_fraction, draw_demo))
+        stats = [discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources)) for _ in range(count)]
+        return tuple(map(float, np.mean(stats, axis=0))) if stats else (float("nan"), float("nan"))
+
+    def log_row(row):
+        history.append({k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in row.items()})
+        with open(csv_path, "a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in fields])
+        if writer is not None:
+            for key, value in row.items():
+                if key not in ("iteration", "global_step", "phase"):
+                    writer.add_scalar(f"{row['phase']}/{key}", value, row["global_step"])
+
     writer = None
     if args.tensorboard:
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(args.out / "tensorboard"))
     csv_path = args.out / "progress.csv"
-    fields = ["iteration", "global_step", "wall_time", "steps_per_s", "sim_fraction", "episodes", "success_rate",
-              "episode_length", "episode_points", "disc_accuracy", "disc_loss", "policy_loss", "value_loss", "entropy"]
+    fields = ["phase", "iteration", "global_step", "wall_time", "steps_per_s", "sim_fraction", "episodes",
+              "success_rate", "episode_length", "episode_points", "disc_accuracy", "disc_loss", "policy_loss",
+              "value_loss", "entropy"]
     if not csv_path.is_file() or not args.resume:
         with open(csv_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
+
+    def save_state(path, rng, **progress):
+        """Write everything a resumed run needs, atomically; returns the numpy generator to go on with."""
+        numpy_seed = int(rng.integers(2**31))
+        save_checkpoint(path, dict(
+            explorer=explorer.state_dict(), discriminator=discriminator.state_dict(),
+            optimizer=optimizer.state_dict(), disc_optimizer=disc_optimizer.state_dict(), buffer=buffer.state(),
+            generator=generator.get_state(), torch_rng=torch.get_rng_state(), numpy_seed=numpy_seed,
+            global_step=global_step, elapsed=elapsed, history=json.dumps(history),
+            args=json.dumps({k: str(v) for k, v in vars(args).items()}), noise=args.noise, threshold=args.threshold,
+            max_points=args.max_points, explorer_recency=args.recency, num_actions=num_actions, **progress))
+        return np.random.default_rng(numpy_seed)  # a resumed run continues from the same numpy state
+
+    if not resume_ppo and start_round <= args.dagger_iterations:
+        from tandem3d_ms.explorers import ContourExplorer
+
+        expert = ContourExplorer()
+        obs, reset_info = envs.reset(seed=[args.seed * 1000 + 500 + start_round * 100 + i for i in range(args.num_envs)])
+        object_ids = np.asarray(reset_info["object_id"]).copy()
+        for round_ in range(start_round, args.dagger_iterations + 1):
+            start, episodes = time.perf_counter(), []
+            for _ in range(args.dagger_steps):
+                points, mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=True)
+                with torch.no_grad():
+                    logits, _ = explorer(points, mask)
+                student = torch.distributions.Categorical(logits=logits).sample()
+                labels = torch.tensor([expert.expert_action({k: v[i] for k, v in obs.items()})
+                                       for i in range(args.num_envs)])
+                if args.all_in_one:  # the teacher guesses the object once the discriminator is sure of it
+                    clouds, cloud_mask = readings_batch(obs["readings"], obs["num_readings"], args.max_points)
+                    _, _, confidence = discriminator.predict(clouds, cloud_mask)
+                    sure = (confidence > args.threshold) & torch.as_tensor(np.asarray(obs["num_readings"]) > 0)
+                    labels = torch.where(sure, 12 + torch.as_tensor(object_ids), labels)
+                dagger.add(points, mask, labels)
+                take = torch.where(torch.rand(args.num_envs, generator=generator) < args.dagger_beta, labels, student)
+                obs, _, terminated, truncated, info = envs.step(take.numpy())
+                observe(obs, info, np.logical_or(terminated, truncated), episodes)
+                object_ids = np.asarray(info["object_id"]).copy()  # a finished env's entry is its next episode's
+            global_step += args.dagger_steps * args.num_envs
+            for _ in range(args.dagger_bc_steps):
+                # Half the batch from the expert's labels on the explorer's own states, half demonstrations
+                # (whose critic targets keep the critic learning).
+                points, mask, labels = dagger.sample(generator, max(1, minibatch // 2 if demos else minibatch))
+                logits, _ = explorer(*trim(points, mask))
+                bc_loss = nn.functional.cross_entropy(logits, labels)
+                value_loss = torch.zeros(())
+                if demos:
+                    demo_points, demo_mask, demo_actions, demo_returns = step_batch(
+                        demos, rng, minibatch // 2, args.max_points, True, guesses=args.all_in_one)
+                    demo_logits, demo_value = explorer(demo_points, demo_mask)
+                    bc_loss = 0.5 * (bc_loss + nn.functional.cross_entropy(demo_logits, demo_actions))
+                    known = ~torch.isnan(demo_returns)
+                    if known.any():
+                        value_loss = 0.5 * ((demo_value[known] - demo_returns[known]) ** 2).mean()
+                optimizer.zero_grad()
+                (bc_loss + args.vf_coef * value_loss).backward()
+                nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
+                optimizer.step()
+            disc_loss, disc_accuracy = discriminator_updates(
+                args.disc_updates * args.dagger_steps // args.num_steps if buffer.size > 0 else 0)
+            send_discriminator()
+            elapsed += time.perf_counter() - start
+            row = dict(phase="dagger", iteration=round_, global_step=global_step, wall_time=round(elapsed, 1),
+                       steps_per_s=round(args.dagger_steps * args.num_envs / (time.perf_counter() - start), 1),
+                       episodes=len(episodes), **episode_stats(episodes), disc_accuracy=disc_accuracy,
+                       disc_loss=disc_loss, policy_loss=float(bc_loss.detach()), value_loss=float(value_loss))
+            log_row(row)
+            print(f"DAgger round {round_}/{args.dagger_iterations}: {len(episodes)} episodes, success "
+                  f"{row['success_rate']:.2f}, length {row['episode_length']:.0f}, imitation loss "
+                  f"{row['policy_loss']:.3f}, discriminator accuracy {disc_accuracy:.2f}, {row['steps_per_s']} steps/s")
+            rng = save_state(dagger_path, rng, round=round_, dagger=dagger.state())
+    if not resume_ppo and (demos or args.warm_start_steps > 0 or args.dagger_iterations > 0):
+        # The warm-started networks, reusable with --init.
+        save_checkpoint(args.out / "pretrained.pt", dict(explorer=explorer.state_dict(),
+                                                         discriminator=discriminator.state_dict(),
+                                                         noise=args.noise, threshold=args.threshold,
+                                                         max_points=args.max_points, explorer_recency=args.recency,
+                                                         num_actions=num_actions))
+    obs, _ = envs.reset(seed=[args.seed * 1000 + start_iteration * 100 + i for i in range(args.num_envs)])
+    next_done = torch.zeros(args.num_envs)
+    points_buf = torch.zeros(args.num_steps, args.num_envs, width, 7 + args.recency)
+    mask_buf = torch.zeros(args.num_steps, args.num_envs, width, dtype=torch.bool)
+    actions = torch.zeros(args.num_steps, args.num_envs, dtype=torch.long)
+    logprobs, rewards, dones, values = (torch.zeros(args.num_steps, args.num_envs) for _ in range(4))
     from tqdm import tqdm
 
     bar = tqdm(total=iterations * batch_size, initial=(start_iteration - 1) * batch_size, unit="step",
@@ -335,7 +552,7 @@ def train(args: Args) -> Path:
         episodes = []
         for step in range(args.num_steps):
             t0 = time.perf_counter()
-            points, mask = explorer_batch(obs, args.max_points, width=args.max_points)
+            points, mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=args.recency)
             points_buf[step], mask_buf[step], dones[step] = points, mask, next_done
             with torch.no_grad():
                 logits, value = explorer(points, mask)
@@ -358,27 +575,12 @@ def train(args: Args) -> Path:
                         shaped[i] += args.touch_reward * last_is_novel(cloud["readings"][:count], args.novelty_radius)
             rewards[step] = torch.as_tensor(shaped, dtype=torch.float32)
             next_done = torch.as_tensor(done, dtype=torch.float32)
-            # Labelled clouds for the discriminator: the cloud after this step, with its object.
-            final = info.get("final_info", {})
-            step_obs = {k: np.array(v) for k, v in obs.items()}
-            labels = np.asarray(info["object_id"]).copy()
-            for i in np.flatnonzero(done):
-                for key in ("readings", "num_readings"):
-                    step_obs[key][i] = info["final_obs"][i][key]
-                labels[i] = final["object_id"][i]
-                episodes.append(dict(success=bool(final["success"][i]), length=int(final["count_steps"][i]),
-                                     points=int(final["num_readings"][i])))
-            fresh = np.flatnonzero((np.asarray(step_obs["num_readings"]) > 0)
-                                   & (np.asarray(info["touched_object"]) | done))
-            if len(fresh):
-                clouds, cloud_mask = readings_batch(step_obs["readings"][fresh], step_obs["num_readings"][fresh],
-                                                    args.max_points)
-                buffer.add(clouds, cloud_mask, labels[fresh])
+            observe(obs, info, done, episodes)
         global_step += batch_size
 
         t0 = time.perf_counter()
         with torch.no_grad():
-            next_points, next_mask = explorer_batch(obs, args.max_points, width=args.max_points)
+            next_points, next_mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=args.recency)
             next_value = explorer(next_points, next_mask)[1]
         advantages, returns = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
         flat = lambda x: x.reshape(batch_size, *x.shape[2:])
@@ -399,48 +601,25 @@ def train(args: Args) -> Path:
                 loss.backward()
                 nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
                 optimizer.step()
-        disc_loss = disc_accuracy = float("nan")
-        if buffer.size > 0:
-            sources = [(1.0, lambda n: buffer.sample(generator, n))]
-            if sampler is not None and args.synthetic_fraction > 0:
-                sources.append((args.synthetic_fraction, draw_synthetic))
-            if demos and args.demo_fraction > 0:
-                sources.append((args.demo_fraction, draw_demo))
-            stats = [discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources))
-                     for _ in range(args.disc_updates)]
-            disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0))
-        envs.call("set_discriminator_state", discriminator.state_dict())
+        disc_loss, disc_accuracy = discriminator_updates(args.disc_updates if buffer.size > 0 else 0)
+        send_discriminator()
         net_time += time.perf_counter() - t0
         elapsed += time.perf_counter() - start
 
-        row = dict(iteration=iteration, global_step=global_step, wall_time=round(elapsed, 1),
+        row = dict(phase="ppo", iteration=iteration, global_step=global_step, wall_time=round(elapsed, 1),
                    steps_per_s=round(batch_size / (time.perf_counter() - start), 1),
                    sim_fraction=round(sim_time / max(sim_time + net_time, 1e-9), 3), episodes=len(episodes),
-                   success_rate=np.mean([e["success"] for e in episodes]) if episodes else float("nan"),
-                   episode_length=np.mean([e["length"] for e in episodes]) if episodes else float("nan"),
-                   episode_points=np.mean([e["points"] for e in episodes]) if episodes else float("nan"),
-                   disc_accuracy=disc_accuracy, disc_loss=disc_loss, policy_loss=float(policy_loss),
-                   value_loss=float(value_loss), entropy=float(entropy))
-        history.append({k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in row.items()})
-        with open(csv_path, "a", newline="") as f:
-            csv.writer(f).writerow([row[k] for k in fields])
-        if writer is not None:
-            for key, value in row.items():
-                if key not in ("iteration", "global_step"):
-                    writer.add_scalar(f"train/{key}", value, global_step)
+                   **episode_stats(episodes), disc_accuracy=disc_accuracy, disc_loss=disc_loss,
+                   policy_loss=float(policy_loss.detach()), value_loss=float(value_loss.detach()),
+                   entropy=float(entropy.detach()))
+        log_row(row)
         bar.update(batch_size)
         bar.set_postfix(success=f"{row['success_rate']:.2f}", length=f"{row['episode_length']:.0f}",
                         disc=f"{disc_accuracy:.2f}", sim=f"{row['sim_fraction']:.0%}")
         if iteration % args.checkpoint_every == 0 or iteration == iterations:
-            numpy_seed = int(rng.integers(2**31))
-            rng = np.random.default_rng(numpy_seed)  # a resumed run continues from the same numpy state
-            save_checkpoint(checkpoint_path, dict(
-                explorer=explorer.state_dict(), discriminator=discriminator.state_dict(),
-                optimizer=optimizer.state_dict(), disc_optimizer=disc_optimizer.state_dict(), buffer=buffer.state(),
-                generator=generator.get_state(), torch_rng=torch.get_rng_state(),
-                numpy_seed=numpy_seed, iteration=iteration, global_step=global_step, elapsed=elapsed,
-                history=json.dumps(history), args=json.dumps({k: str(v) for k, v in vars(args).items()}),
-                noise=args.noise, threshold=args.threshold, max_points=args.max_points))
+            rng = save_state(checkpoint_path, rng, iteration=iteration)
+    if iterations == 0 and not resume_ppo:  # no PPO: the warm-started networks are the run's result
+        rng = save_state(checkpoint_path, rng, iteration=0)
     bar.close()
     envs.close()
     if writer is not None:

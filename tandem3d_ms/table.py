@@ -1,0 +1,157 @@
+"""``tandem3d table`` (the paper's Table I, every method under both noises) and ``tandem3d noise-sweep``
+(Fig. 4: TANDEM3D and Edge-follower, trained under low noise, tested under more).
+
+Both are resumable: every cell (method, noise condition) is written to its own JSON as soon as it is done
+and kept by later runs asked for the same episodes and seed, so an interrupted run loses only the cell it
+was in.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from tandem3d_ms.methods import METHODS, evaluate_method
+
+ROW_KEYS = ("method", "noise", "episodes", "success_rate", "actions_mean", "actions_std", "points_mean", "points_std")
+
+
+def _write_atomically(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(text)
+    os.replace(temporary, path)
+    return path
+
+
+def cached_cell(path: Path, episodes: int, seed: int, **condition) -> dict | None:
+    """The cell saved at `path` if it was run with these episodes, seed and noise values, else None."""
+    if not path.is_file():
+        return None
+    try:
+        cell = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    same = cell.get("episodes") == episodes and cell.get("seed") == seed
+    return cell if same and all(cell.get(k) == v for k, v in condition.items()) else None
+
+
+def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, **kwargs) -> dict:
+    """Evaluate one cell, or return it from `path` when already done."""
+    condition = {k: kwargs[k] for k in ("contact_prob", "localization_mean") if k in kwargs}
+    cell = cached_cell(path, episodes, seed, **condition)
+    if cell is not None:
+        print(f"{method:14s} {noise:5s} kept ({path})")
+        return cell
+    start = time.perf_counter()
+    summary = evaluate_method(method, noise, episodes, seed, **kwargs)
+    summary["wall_s"] = round(time.perf_counter() - start, 1)
+    _write_atomically(path, json.dumps(summary, indent=2))
+    print(f"{method:14s} {noise:5s} success {summary['success_rate']:.3f}, #actions {summary['actions_mean']:.1f}, "
+          f"#points {summary['points_mean']:.2f} ({episodes} episodes, {summary['wall_s']:.0f} s)")
+    return summary
+
+
+def _paper_cells(method: str, noise: str) -> str:
+    paper = (METHODS[method].paper or {}).get(noise)
+    if paper is None:
+        return "| - | - | - "
+    a, a_std, p, p_std, success = paper
+    return f"| {a:.1f} ± {a_std:.1f} | {p:.2f} ± {p_std:.2f} | {success:.2f} "
+
+
+def table_markdown(rows: list[dict]) -> str:
+    lines = ["| method | noise | episodes | #actions | #points | success rate | paper #actions | paper #points "
+             "| paper success rate | wall time |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row['method']} | {row['noise']} | {row['episodes']} | {row['actions_mean']:.1f} ± "
+                     f"{row['actions_std']:.1f} | {row['points_mean']:.2f} ± {row['points_std']:.2f} | "
+                     f"{row['success_rate']:.3f} " + _paper_cells(row['method'], row['noise'])
+                     + f"| {row.get('wall_s', 0) / 60:.1f} min |")
+    return "\n".join(lines) + "\n"
+
+
+def make_table(methods: list[str], noises: list[str], episodes: int, seed: int = 0,
+               out: str | Path = "docs/results", **kwargs) -> dict:
+    """Every (method, noise) cell; writes <out>/table1.json and <out>/table1.md; cells in <out>/table1_cells."""
+    for method in methods:
+        if method not in METHODS:
+            raise ValueError(f"method={method!r}; expected one of {list(METHODS)}")
+    for noise in noises:
+        if noise not in ("low", "high"):
+            raise ValueError(f"noise={noise!r}; expected 'low' or 'high'")
+    out = Path(out)
+    rows = []
+    for method in methods:
+        for noise in noises:
+            cell = run_cell(out / "table1_cells" / f"{method}_{noise}.json", method, noise, episodes, seed, **kwargs)
+            rows.append({**{k: cell[k] for k in ROW_KEYS}, "wall_s": cell.get("wall_s", 0.0),
+                         "terminated_by_decision": cell.get("terminated_by_confidence")})
+    table = dict(rows=rows, seed=seed, paper={m: METHODS[m].paper for m in methods})
+    _write_atomically(out / "table1.json", json.dumps(table, indent=2))
+    markdown = ("# Table I: tactile recognition of the 10 YCB objects\n\n"
+                f"{episodes} episodes per cell (seed {seed}), truncation at 2,000 steps; the paper's numbers "
+                "(1,000 trials) beside ours.\n\n" + table_markdown(rows))
+    _write_atomically(out / "table1.md", markdown)
+    print(markdown)
+    return table
+
+
+CONTACT_SWEEP = (0.00025, 0.001, 0.006, 0.012, 0.024)  # 0.025 % (low) to 2.4 %
+LOCALIZATION_SWEEP = (0.0005, 0.002, 0.004, 0.007, 0.010)  # 0.5 mm (low) to 10 mm
+
+
+def noise_sweep(episodes: int, seed: int = 0, methods: tuple[str, ...] = ("tandem3d", "edge-follower"),
+                out: str | Path = "docs/results", contact=CONTACT_SWEEP, localization=LOCALIZATION_SWEEP,
+                **kwargs) -> dict:
+    """The low-noise checkpoints of `methods` under more contact noise (localisation kept at low) and more
+    localisation noise (contact kept at low): <out>/noise_sweep.json and <out>/noise_sweep.png."""
+    from tandem3d_ms.noise import NOISE_PRESETS
+
+    low = NOISE_PRESETS["low"]
+    out = Path(out)
+    results = {}
+    for method in methods:
+        for axis, values in (("contact_prob", contact), ("localization_mean", localization)):
+            for value in values:
+                condition = dict(contact_prob=float(low.contact_prob), localization_mean=float(low.localization_mean))
+                condition[axis] = float(value)
+                path = out / "noise_sweep_cells" / f"{method}_{axis}_{value:g}.json"
+                cell = run_cell(path, method, "low", episodes, seed, **condition, **kwargs)
+                results.setdefault(method, {}).setdefault(axis, []).append(
+                    dict(value=float(value), success_rate=cell["success_rate"], actions_mean=cell["actions_mean"],
+                         episodes=cell["episodes"]))
+    sweep = dict(results=results, seed=seed, episodes=episodes, trained_under="low")
+    _write_atomically(out / "noise_sweep.json", json.dumps(sweep, indent=2))
+    plot_noise_sweep(sweep, out / "noise_sweep.png")
+    print(f"wrote {out / 'noise_sweep.json'} and {out / 'noise_sweep.png'}")
+    return sweep
+
+
+def plot_noise_sweep(sweep: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for axis, ax, scale, label in (("contact_prob", axes[0], 100, "contact noise (%)"),
+                                   ("localization_mean", axes[1], 1000, "localisation noise (mm)")):
+        for method, series in sweep["results"].items():
+            points = series.get(axis, [])
+            ax.plot([p["value"] * scale for p in points], [p["success_rate"] for p in points], "o-", label=method)
+        ax.set_xlabel(label)
+        ax.set_ylabel("success rate")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    figure.suptitle(f"trained under low noise, tested under more ({sweep['episodes']} episodes per point)")
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(path.stem + ".tmp.png")
+    figure.savefig(temporary, dpi=120)
+    plt.close(figure)
+    os.replace(temporary, path)
+    return path

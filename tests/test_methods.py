@@ -1,0 +1,86 @@
+"""The Table I methods: the All-in-one episode, the ICP recognition wrapper, and `tandem3d table` /
+`tandem3d noise-sweep` on a tiny budget."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import make_env, requires_objects
+from tandem3d_ms.checkpoint import save_checkpoint
+from tandem3d_ms.methods import METHODS
+from tandem3d_ms.models import Discriminator, Explorer
+from tandem3d_ms.recognition import AllInOneWrapper
+
+
+@requires_objects
+def test_all_in_one_ends_on_a_prediction_and_pays_only_a_right_one():
+    env = AllInOneWrapper(make_env(max_episode_steps=50))
+    assert env.action_space.n == 22
+    for guess_right in (True, False):
+        obs, info = env.reset(seed=4)
+        obs, reward, terminated, truncated, info = env.step(5)  # a move: the episode goes on
+        assert not terminated and not truncated and reward == 0.0 and info["prediction"] == -1
+        steps = int(info["count_steps"])
+        guess = int(info["object_id"]) if guess_right else (int(info["object_id"]) + 1) % 10
+        obs, reward, terminated, truncated, info = env.step(12 + guess)
+        assert terminated and not truncated and info["prediction"] == guess
+        assert info["success"] is guess_right and reward == float(guess_right)
+        assert int(info["count_steps"]) == steps  # a guess is not a move
+    for bad in (22, -1, 2.5, np.array([1, 2])):
+        with pytest.raises(ValueError, match="action="):
+            env.step(bad)
+    env.close()
+
+
+def _tiny_checkpoints(folder):
+    """Untrained weights in every method's checkpoint slot: enough to run the whole table."""
+    for spec in METHODS.values():
+        if spec.weights is None:
+            continue
+        for noise in ("low", "high"):
+            all_in_one = spec.discriminator == "none"
+            explorer = Explorer(num_actions=22 if all_in_one else 12, recency=True)
+            save_checkpoint(folder / f"{spec.weights}_{noise}.pt", dict(
+                explorer=explorer.state_dict(), discriminator=Discriminator().state_dict(), noise=noise,
+                threshold=0.98, max_points=16, explorer_recency=True, num_actions=22 if all_in_one else 12))
+
+
+@requires_objects
+def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tmp_path, capsys):
+    from tandem3d_ms.table import make_table, noise_sweep
+
+    _tiny_checkpoints(tmp_path)
+    kwargs = dict(num_envs=1, checkpoint_dir=tmp_path, max_episode_steps=25)
+    table = make_table(list(METHODS), ["low", "high"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
+    saved = json.loads((tmp_path / "results" / "table1.json").read_text())
+    assert saved["rows"] == table["rows"] and len(saved["rows"]) == 2 * len(METHODS)
+    assert {(r["method"], r["noise"]) for r in saved["rows"]} == {(m, n) for m in METHODS for n in ("low", "high")}
+    for row in saved["rows"]:
+        assert row["episodes"] == 2 and 0.0 <= row["success_rate"] <= 1.0
+        assert 1 <= row["actions_mean"] <= 25 and row["actions_std"] >= 0 and row["points_mean"] >= 0
+    markdown = (tmp_path / "results" / "table1.md").read_text()
+    assert markdown.count("\n| ") == 2 * len(METHODS) + 1  # the header and one line per cell
+    assert "| tandem3d | low | 2 |" in markdown and "45.7 ± 96.9" in markdown  # the paper's number beside ours
+    capsys.readouterr()
+    # A second run keeps every finished cell instead of evaluating it again.
+    make_table(list(METHODS), ["low", "high"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
+    assert capsys.readouterr().out.count(" kept (") == 2 * len(METHODS)
+    sweep = noise_sweep(2, seed=1, out=tmp_path / "results", contact=(0.00025, 0.024), localization=(0.01,), **kwargs)
+    for method in ("tandem3d", "edge-follower"):
+        assert [p["value"] for p in sweep["results"][method]["contact_prob"]] == [0.00025, 0.024]
+        assert [p["value"] for p in sweep["results"][method]["localization_mean"]] == [0.01]
+    assert (tmp_path / "results" / "noise_sweep.png").stat().st_size > 1000
+    cell = json.loads((tmp_path / "results" / "noise_sweep_cells" / "edge-follower_contact_prob_0.024.json").read_text())
+    assert cell["contact_prob"] == 0.024 and cell["localization_mean"] == 0.0005
+
+
+@requires_objects
+def test_a_missing_checkpoint_names_the_file(tmp_path):
+    from tandem3d_ms.methods import evaluate_method
+
+    with pytest.raises(FileNotFoundError, match="not-go-back_low.pt"):
+        evaluate_method("not-go-back", "low", episodes=1, checkpoint_dir=tmp_path)
+    with pytest.raises(ValueError, match="method='greedy'"):
+        evaluate_method("greedy", "low", episodes=1)
