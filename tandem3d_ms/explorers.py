@@ -326,9 +326,11 @@ class ContourExplorer:
     * on a side: back off along the normal, one step along the tangent (counter-clockwise seen from above),
       then press against the normal, turning the press by 90 degrees every 2 misses; every
       `readings_per_level`-th side reading it goes `drop` lower instead of along the tangent;
-    * lost (`lost_after` presses without a touch): back towards the readings' centre, then down.
+    * lost (`lost_after` presses without a touch): back towards the readings' centre, rising every 4th move,
+      then down.
 
-    With probability `epsilon` a move is uniformly random instead (demonstrations that visit more states).
+    With probability `epsilon` a move is a uniformly random translation instead (demonstrations that visit
+    more states).
     """
 
     def __init__(self, seed: int | None = None, drop: float = 0.02, slide_steps: int = 2, readings_per_level: int = 8,
@@ -345,7 +347,7 @@ class ContourExplorer:
     def act(self, obs: dict) -> int:
         action = self.expert_action(obs)
         if self.epsilon and self.rng.random() < self.epsilon:
-            action = int(self.rng.integers(12))
+            action = int(self.rng.integers(6))  # a random translation: the expert keeps the finger upright
         return action
 
     def expert_action(self, obs: dict) -> int:
@@ -373,7 +375,7 @@ class ContourExplorer:
                 return _horizontal_action(_turn(normal, 1))
             presses = age - 2
         if presses >= self.lost_after:
-            return self._back_to_the_object(readings, tip)
+            return self._back_to_the_object(readings, tip, presses - self.lost_after)
         return _horizontal_action(_turn(-normal, presses // 2))
 
     def _off_the_top(self, readings, reading, tip, age) -> int:
@@ -389,13 +391,19 @@ class ContourExplorer:
             return _horizontal_action(slide)
         if age == self.slide_steps + 1:
             return DOWN  # probe: a touch means still on top
-        if age > self.slide_steps + 1 + int(round(self.drop / 0.01)) + self.lost_after:
-            return self._back_to_the_object(readings, tip)
+        lost = age - (self.slide_steps + 2 + int(round(self.drop / 0.01)) + self.lost_after)
+        if lost >= 0:
+            return self._back_to_the_object(readings, tip, lost)
         if tip[2] > reading[2] - self.drop + 0.005:
             return DOWN
         return _horizontal_action(-slide)
 
-    def _back_to_the_object(self, readings, tip) -> int:
+    @staticmethod
+    def _back_to_the_object(readings, tip, step: int) -> int:
+        """Towards the readings' centre, every 4th move up: a move blocked without a reading (the mount, or
+        the table) is left by rising until the way over the object is free, and then down onto its top."""
+        if step % 4 == 3:
+            return UP
         offset = readings[:, :3].mean(0) - tip
         offset[2] = 0.0
         return _horizontal_action(offset) if np.linalg.norm(offset) > 0.01 else DOWN

@@ -269,6 +269,7 @@ class TactileRecognizeEnv(BaseEnv):
         self.counts = dict(steps=0, readings=0, true_readings=0, fake_readings=0, blocked=0, out_of_bounds=0,
                            physx_queries=0)
         self._separation_bound = self._query(self.finger_pos, self.finger_rot)[0]
+        self._blocked_inside = False
         self.agent.teleport(self.finger_pos, self.finger_rot)
         self.readings = np.zeros((self.max_readings, 6), dtype=np.float32)
         self.true_readings = np.zeros((self.max_readings, 6), dtype=np.float32)
@@ -349,6 +350,7 @@ class TactileRecognizeEnv(BaseEnv):
         else:
             last_free, contact = self._first_touch(move, n)
         touch_pose = None
+        self._blocked_inside = contact is not None and contact[1] is None and last_free == 0
         if contact is not None:
             flags["blocked"] = True
             kind, point, normal = contact
@@ -378,6 +380,10 @@ class TactileRecognizeEnv(BaseEnv):
             pos, rot = self._subpose(move, k)
             separation, contact = self._query(pos, rot)
             if separation <= TOUCH_SEPARATION:
+                if k == 1 and contact[1] is None:
+                    escaped = self._escape(move, n, separation)
+                    if escaped is not None:
+                        return escaped
                 # Rest at k - 1, which is touch-free; its separation is at least the older bound.
                 older = bound - lattice.displacement(move, k - 1 - checked)
                 self._separation_bound = max(older, separation - lattice.displacement(move, 1))
@@ -386,12 +392,39 @@ class TactileRecognizeEnv(BaseEnv):
         self._separation_bound = bound
         return n, None
 
+    def _escape(self, move: int, n: int, first_separation: float):
+        """A move blocked at its first sub-pose by a penetration without a reading may start inside the
+        object already (PhysX under-reported a surface on the way in, or reports one that is not there);
+        then every move would be blocked and the finger stuck for good.  If the current pose is that deep
+        already, or the last move was blocked the same way, the move goes on, sub-pose by sub-pose, as long
+        as it gets no deeper, and stops before a touch or a deeper penetration.  Returns (last free sub-pose,
+        contact) like `_first_touch`, or None when the finger is not stuck."""
+        start_separation, start_contact = self._query(*self._subpose(move, 0))
+        inside_already = start_contact is not None and start_contact[1] is None
+        if not (inside_already or self._blocked_inside):
+            return None
+        depth = start_separation if inside_already else first_separation
+        if first_separation < depth - 1e-4:
+            return None  # this move goes deeper in
+        inside = True
+        for k in range(1, n + 1):
+            separation, contact = self._query(*self._subpose(move, k))
+            if inside and contact is not None and contact[1] is None and separation >= depth - 1e-4:
+                depth = max(depth, separation)
+                continue  # still inside, but no deeper: on its way out
+            inside = inside and contact is not None
+            if contact is not None:
+                self._separation_bound = 0.0
+                return k - 1, contact
+        self._separation_bound = 0.0  # unknown: the next move checks from its first sub-pose
+        return n, None
+
     def _query(self, pos: np.ndarray, rot: np.ndarray):
         """Place the finger and let PhysX report contacts: (least separation, touch contact or None)."""
         self.agent.teleport(pos, rot)
         self._px.step()
         self.counts["physx_queries"] += 1
-        best, best_point, deep = FINGER_CONTACT_OFFSET, None, None
+        best, best_point, deep, deep_separation = FINGER_CONTACT_OFFSET, None, None, 0.0
         for contact in self._px.get_contacts():
             e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
             if e0 is self._finger_entity:
@@ -412,8 +445,10 @@ class TactileRecognizeEnv(BaseEnv):
                     towards_axis = pos + rot @ FINGER.axis_point(rot.T @ (position - pos)) - position
                     if sign * float(np.dot(point.normal, towards_axis)) > 0.0:
                         deep = other
+                    if deep is not None:
+                        deep_separation = min(deep_separation, float(point.separation))
         if deep is not None and (best_point is None or best > TOUCH_SEPARATION):
-            return min(best, 0.0), ("table" if deep is self._table_entity else "object", None, None)
+            return min(best, deep_separation), ("table" if deep is self._table_entity else "object", None, None)
         if best > TOUCH_SEPARATION or best_point is None:
             return best, None
         other, position = best_point

@@ -2,35 +2,52 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from conftest import make_env, requires_objects
 from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch, step_inputs)
-from tandem3d_ms.explorers import EdgeFollowerExplorer, InfoGainExplorer, lattice_targets
+from tandem3d_ms.explorers import ContourExplorer, EdgeFollowerExplorer, InfoGainExplorer, lattice_targets
 from tandem3d_ms.models import RECENCY_STEPS, explorer_points
 from tandem3d_ms.recognition import explorer_batch
 
 
 @requires_objects
-def test_edge_follower_circles_the_object_in_its_height_band(env):
+@pytest.mark.parametrize("explorer_class", [EdgeFollowerExplorer, ContourExplorer])
+def test_edge_followers_circle_the_object_in_their_height_band(env, explorer_class):
     for seed, name in enumerate(["005_tomato_soup_can", "010_potted_meat_can"]):
-        explorer = EdgeFollowerExplorer(seed=seed, readings_per_level=1000)  # one level only
+        explorer = explorer_class(seed=seed, readings_per_level=1000)  # one level only
         obs, _ = env.reset(seed=seed, options={"object_name": name})
         heights = []
         for _ in range(120):
             obs, _, _, _, info = env.step(explorer.act(obs))
-            if explorer.phase == "press" and obs["new_reading"]:
+            count = int(obs["num_readings"])
+            if obs["new_reading"] and abs(obs["readings"][count - 1, 5]) < 0.7:
                 heights.append(float(obs["tip_pos"][2]))
         count = int(obs["num_readings"])
         readings = obs["readings"][:count]
-        side = readings[np.abs(readings[:, 5]) < 0.8]
+        side = readings[np.abs(readings[:, 5]) < 0.7]
         assert len(side) >= 8, f"{name}: {len(side)} side readings"
         # Around the object: the side normals point in at least three quadrants of directions.
         quadrants = {int(np.floor((np.arctan2(n[1], n[0]) + np.pi) / (np.pi / 2))) % 4 for n in side[:, 3:]}
         assert len(quadrants) >= 3, f"{name}: side normals cover quadrants {quadrants}"
-        # At the contour's height: the finger's apex stayed in one 1 cm band while it pressed.
+        # At the contour's height: the finger's apex stayed in one 1 cm band while it touched the sides.
         assert np.ptp(heights) <= 0.011, f"{name}: apex heights {np.round(heights, 3)}"
+
+
+@requires_objects
+def test_the_contour_expert_is_a_function_of_the_observation(env):
+    """What DAgger needs: the same observation gives the same move, whatever came before."""
+    expert, fresh = ContourExplorer(), ContourExplorer()
+    obs, _ = env.reset(seed=3)
+    seen = 0
+    for _ in range(80):
+        action = expert.expert_action(obs)
+        assert fresh.expert_action(obs) == action
+        seen += int(obs["num_readings"]) > 0
+        obs, _, _, _, _ = env.step(action)
+    assert seen > 40 and int(obs["num_readings"]) >= 8
 
 
 @requires_objects

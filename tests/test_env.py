@@ -289,3 +289,24 @@ def test_mount_and_table_block_without_a_reading(env):
             mount_hits += 1
             readings += int(obs["new_reading"])
     assert mount_hits > 0 and readings == 0
+
+
+@requires_objects
+def test_a_finger_already_inside_the_object_is_let_out(env, monkeypatch):
+    """PhysX can under-report a surface on the way in; a finger left inside must not be blocked for good:
+    a move that takes it no deeper goes on (here: up, out of the sugar box's top)."""
+    heights = {}
+    for escape in (False, True):
+        obs, info = env.reset(seed=0, options={"object_name": "004_sugar_box"})
+        base = env.unwrapped
+        if not escape:
+            monkeypatch.setattr(base, "_escape", lambda *args: None)
+        top = base.table_shift + base.object_assets[base.object_id].height
+        base.finger_pos = np.array([0.0, 0.0, top - 0.03])  # 3 cm into the box
+        base.agent.teleport(base.finger_pos, base.finger_rot)
+        base._separation_bound = 0.0
+        obs, _, _, _, info = env.step(4)  # up
+        heights[escape] = float(obs["tip_pos"][2]) - (top - 0.03)
+        monkeypatch.undo()
+    assert heights[False] == pytest.approx(0.0, abs=1e-6)  # without the escape: stuck where it is
+    assert heights[True] > 0.005
