@@ -75,7 +75,9 @@ def table_markdown(rows: list[dict]) -> str:
 
 def make_table(methods: list[str], noises: list[str], episodes: int, seed: int = 0,
                out: str | Path = "docs/results", **kwargs) -> dict:
-    """Every (method, noise) cell; writes <out>/table1.json and <out>/table1.md; cells in <out>/table1_cells."""
+    """Evaluate the (method, noise) cells asked for (cells in <out>/table1_cells, kept when done), then write
+    <out>/table1.json and <out>/table1.md with every finished cell there, in Table I order, so that cells
+    may be run with different budgets (each row says its episodes)."""
     for method in methods:
         if method not in METHODS:
             raise ValueError(f"method={method!r}; expected one of {list(METHODS)}")
@@ -83,17 +85,23 @@ def make_table(methods: list[str], noises: list[str], episodes: int, seed: int =
         if noise not in ("low", "high"):
             raise ValueError(f"noise={noise!r}; expected 'low' or 'high'")
     out = Path(out)
-    rows = []
+    cells = out / "table1_cells"
     for method in methods:
         for noise in noises:
-            cell = run_cell(out / "table1_cells" / f"{method}_{noise}.json", method, noise, episodes, seed, **kwargs)
-            rows.append({**{k: cell[k] for k in ROW_KEYS}, "wall_s": cell.get("wall_s", 0.0),
-                         "terminated_by_decision": cell.get("terminated_by_confidence")})
-    table = dict(rows=rows, seed=seed, paper={m: METHODS[m].paper for m in methods})
+            run_cell(cells / f"{method}_{noise}.json", method, noise, episodes, seed, **kwargs)
+    rows = []
+    for method in METHODS:
+        for noise in ("low", "high"):
+            path = cells / f"{method}_{noise}.json"
+            if path.is_file():
+                cell = json.loads(path.read_text())
+                rows.append({**{k: cell[k] for k in ROW_KEYS}, "seed": cell.get("seed"), "wall_s": cell.get("wall_s", 0.0),
+                             "terminated_by_decision": cell.get("terminated_by_confidence")})
+    table = dict(rows=rows, paper={m: METHODS[m].paper for m in METHODS})
     _write_atomically(out / "table1.json", json.dumps(table, indent=2))
     markdown = ("# Table I: tactile recognition of the 10 YCB objects\n\n"
-                f"{episodes} episodes per cell (seed {seed}), truncation at 2,000 steps; the paper's numbers "
-                "(1,000 trials) beside ours.\n\n" + table_markdown(rows))
+                "Episodes truncate at 2,000 steps; each row says how many episodes it ran. The paper's numbers "
+                "(1,000 trials) are beside ours.\n\n" + table_markdown(rows))
     _write_atomically(out / "table1.md", markdown)
     print(markdown)
     return table

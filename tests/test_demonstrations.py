@@ -194,3 +194,17 @@ def test_info_gain_picks_the_move_whose_assumed_reading_lowers_entropy_most():
     assert explorer.act(obs) == 0
     explorer.visited.add(lattice_targets(pose)[0])  # +x leads to a visited pose: the next best is +y
     assert explorer.act(obs) == 2
+
+
+def test_all_in_one_labels_guess_the_object_from_the_step_the_discriminator_is_sure():
+    demo = dict(label=3, readings=np.zeros((6, 6), np.float32), reading_steps=np.arange(1, 7),
+                tip_pos=np.zeros((10, 3), np.float32), tip_axis=np.tile([0, 0, -1.0], (10, 1)).astype(np.float32),
+                counts=np.minimum(np.arange(10), 6), actions=np.full(10, 5))
+    label_returns(CountingDiscriminator(), [demo], threshold=0.98, gamma=0.9, max_points=8)
+    assert demo["end"] == 4  # the fourth reading came after move 4
+    rng = np.random.default_rng(0)
+    _, _, actions, _ = step_batch([demo], rng, 200, max_points=8, guesses=True)
+    rng = np.random.default_rng(0)
+    steps = [int(rng.integers(len(demo["actions"]))) for _ in range(200) if rng.integers(1) == 0]
+    expected = [15 if t >= 4 else 5 for t in steps]
+    assert actions.tolist() == expected and {5, 15} <= set(expected)

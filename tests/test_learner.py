@@ -176,7 +176,7 @@ def test_checkpoints_refuse_missing_truncated_and_foreign_files(tmp_path):
 
 
 TINY = ["--num-envs", "2", "--num-steps", "16", "--warm-start-steps", "3", "--disc-updates", "1",
-        "--demo-episodes", "2", "--demo-steps", "20", "--bc-steps", "2", "--demo-fraction", "0.25",
+        "--demo-episodes", "2", "--demo-steps", "40", "--bc-steps", "2", "--demo-fraction", "0.25",
         "--max-episode-steps", "30", "--checkpoint-every", "1", "--no-tensorboard", "--max-points", "16",
         "--dagger-iterations", "1", "--dagger-steps", "8", "--dagger-bc-steps", "2"]
 DAGGER_STEPS = 1 * 8 * 2  # rounds x steps x envs, counted in global_step before PPO
@@ -201,7 +201,7 @@ def test_tiny_train_checkpoint_resume_after_kill_and_eval(tmp_path):
     # ... continues from its last checkpoint to the end, keeping its history.
     args = Args(out=out, resume=True, total_timesteps=(killed_at + 2) * 32, num_envs=2, num_steps=16,
                 warm_start_steps=3, disc_updates=1, max_episode_steps=30, checkpoint_every=1, tensorboard=False,
-                max_points=16, demo_episodes=2, demo_steps=20, bc_steps=2, demo_fraction=0.25, dagger_iterations=1,
+                max_points=16, demo_episodes=2, demo_steps=40, bc_steps=2, demo_fraction=0.25, dagger_iterations=1,
                 dagger_steps=8, dagger_bc_steps=2)
     train(args)
     data = load_checkpoint(out / "latest.pt", require=("explorer", "discriminator", "iteration"))
@@ -227,7 +227,8 @@ def test_dagger_rounds_resume_after_kill(tmp_path):
     """A run killed in its DAgger rounds resumes from the last finished round (dagger.pt), keeping the
     expert labels gathered so far."""
     out = tmp_path / "run"
-    tiny = [a for a in TINY if a not in ("--dagger-iterations", "1")]
+    at = TINY.index("--dagger-iterations")
+    tiny = TINY[:at] + TINY[at + 2:]
     process = subprocess.Popen([sys.executable, "-m", "tandem3d_ms.train.ppo", "--out", str(out), "--total-timesteps",
                                 "0", *tiny, "--dagger-iterations", "200"], stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL, start_new_session=True)
@@ -243,7 +244,7 @@ def test_dagger_rounds_resume_after_kill(tmp_path):
     assert killed_at >= 2 and len(saved["dagger"]["actions"]) == killed_at * 8 * 2
     assert not (out / "latest.pt").exists()
     train(Args(out=out, resume=True, total_timesteps=0, num_envs=2, num_steps=16, warm_start_steps=3, disc_updates=1,
-               max_episode_steps=30, tensorboard=False, max_points=16, demo_episodes=2, demo_steps=20, bc_steps=2,
+               max_episode_steps=30, tensorboard=False, max_points=16, demo_episodes=2, demo_steps=40, bc_steps=2,
                demo_fraction=0.25, dagger_iterations=killed_at + 1, dagger_steps=8, dagger_bc_steps=2))
     done = load_checkpoint(out / "dagger.pt", require=("round", "dagger"))
     assert done["round"] == killed_at + 1 and len(done["dagger"]["actions"]) == (killed_at + 1) * 8 * 2

@@ -303,6 +303,9 @@ def train(args: Args) -> Path:
         clouds, mask, labels = sampler.sample(rng, n, noise_model, max_points=args.max_points)
         return torch.from_numpy(clouds), torch.from_numpy(mask), torch.from_numpy(labels)
 
+    def has_clouds(demos):  # (a short demonstration may end before its first touch)
+        return any(len(d["readings"]) for d in demos)
+
     def draw_demo(n):
         return cloud_batch(demos, rng, n, args.max_points)
 
@@ -322,34 +325,31 @@ def train(args: Args) -> Path:
     dagger = DaggerBuffer(args.dagger_iterations * args.dagger_steps * args.num_envs, width)
     start_round = 1
     resume_ppo = args.resume and checkpoint_path.is_file()
-    if resume_ppo:
-        data = load_checkpoint(checkpoint_path, require=("explorer", "discriminator", "optimizer", "iteration"))
-        load_state(explorer, data["explorer"], "explorer", checkpoint_path)
-        load_state(discriminator, data["discriminator"], "discriminator", checkpoint_path)
+    def restore(path, progress_key):
+        """Load everything `save_state` wrote to `path`; returns the checkpoint's dict."""
+        nonlocal rng, global_step, elapsed, history
+        data = load_checkpoint(path, require=("explorer", "discriminator", "optimizer", progress_key))
+        load_state(explorer, data["explorer"], "explorer", path)
+        load_state(discriminator, data["discriminator"], "discriminator", path)
         optimizer.load_state_dict(data["optimizer"])
         disc_optimizer.load_state_dict(data["disc_optimizer"])
         buffer.load(data["buffer"])
         generator.set_state(data["generator"])
         torch.set_rng_state(data["torch_rng"])
         rng = np.random.default_rng(int(data["numpy_seed"]))
-        start_iteration, global_step = int(data["iteration"]) + 1, int(data["global_step"])
-        elapsed, history = float(data["elapsed"]), list(json.loads(data["history"]))
+        global_step, elapsed = int(data["global_step"]), float(data["elapsed"])
+        history = list(json.loads(data["history"]))
+        return data
+
+    if resume_ppo:
+        start_iteration = int(restore(checkpoint_path, "iteration")["iteration"]) + 1
         if args.demo_fraction > 0:
             demos = load_demonstrations(demo_path)
         print(f"resumed from {checkpoint_path} at iteration {start_iteration - 1}, step {global_step}")
     elif args.resume and dagger_path.is_file():
-        data = load_checkpoint(dagger_path, require=("explorer", "discriminator", "optimizer", "round"))
-        load_state(explorer, data["explorer"], "explorer", dagger_path)
-        load_state(discriminator, data["discriminator"], "discriminator", dagger_path)
-        optimizer.load_state_dict(data["optimizer"])
-        disc_optimizer.load_state_dict(data["disc_optimizer"])
-        buffer.load(data["buffer"])
+        data = restore(dagger_path, "round")
         dagger.load(data["dagger"])
-        generator.set_state(data["generator"])
-        torch.set_rng_state(data["torch_rng"])
-        rng = np.random.default_rng(int(data["numpy_seed"]))
-        start_round, global_step = int(data["round"]) + 1, int(data["global_step"])
-        elapsed, history = float(data["elapsed"]), list(json.loads(data["history"]))
+        start_round = int(data["round"]) + 1
         demos = load_demonstrations(demo_path) if demo_path.is_file() else []
         print(f"resumed from {dagger_path} at DAgger round {start_round - 1}")
     else:
@@ -371,9 +371,9 @@ def train(args: Args) -> Path:
             save_demonstrations(demo_path, demos)
             print(f"recorded {len(demos)} demonstrations ({len(demos) * args.demo_steps} env steps) in "
                   f"{time.perf_counter() - start:.0f} s")
-        if args.warm_start_steps > 0 and (demos or sampler is not None):
+        if args.warm_start_steps > 0 and (has_clouds(demos) or sampler is not None):
             sources = [(1.0 - args.synthetic_fraction, draw_demo), (args.synthetic_fraction, draw_synthetic)] \
-                if demos else [(1.0, draw_synthetic)]
+                if has_clouds(demos) else [(1.0, draw_synthetic)]
             for step in range(args.warm_start_steps):
                 # Cosine decay to a tenth of the learning rate; co-training goes on at that tenth.
                 progress = step / max(1, args.warm_start_steps - 1)
@@ -432,7 +432,7 @@ def train(args: Args) -> Path:
         sources = [(1.0, lambda n: buffer.sample(generator, n))]
         if sampler is not None and args.synthetic_fraction > 0:
             sources.append((args.synthetic_fraction, draw_synthetic))
-        if demos and args.demo_fraction > 0:
+        if has_clouds(demos) and args.demo_fraction > 0:
             sources.append((args.demo_fraction, draw_demo))
         stats = [discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources)) for _ in range(count)]
         return tuple(map(float, np.mean(stats, axis=0))) if stats else (float("nan"), float("nan"))
