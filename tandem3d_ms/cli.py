@@ -12,6 +12,8 @@ from typing import Literal, Optional
 import numpy as np
 import tyro
 
+from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
+
 
 @dataclass
 class PrepareAssets:
@@ -275,6 +277,10 @@ class NoiseSweep:
     episodes: int = 200
     seed: int = 0
     out: Path = Path("docs/results")
+    contact: tuple[float, ...] = CONTACT_SWEEP
+    """contact noise levels (probability per step; localisation noise stays at the low preset's)"""
+    localization: tuple[float, ...] = LOCALIZATION_SWEEP
+    """localisation noise levels (metres; contact noise stays at the low preset's)"""
     num_envs: Optional[int] = None
     checkpoint_dir: Optional[Path] = None
     max_episode_steps: int = 2000
@@ -292,7 +298,8 @@ def table(args: Table) -> dict:
 def run_noise_sweep(args: NoiseSweep) -> dict:
     from tandem3d_ms.table import noise_sweep
 
-    return noise_sweep(args.episodes, args.seed, out=args.out, num_envs=args.num_envs,
+    return noise_sweep(args.episodes, args.seed, out=args.out, contact=args.contact, localization=args.localization,
+                       num_envs=args.num_envs,
                        checkpoint_dir=args.checkpoint_dir, max_episode_steps=args.max_episode_steps,
                        object_dir=args.object_dir)
 

@@ -77,3 +77,9 @@ def make_noise(noise: str | NoiseModel | dict | None = "none", contact_prob: flo
         raise ValueError(f"noise={noise!r}; expected one of {sorted(NOISE_PRESETS)}, a dict or a NoiseModel")
     return NoiseModel(model.contact_prob if contact_prob is None else contact_prob,
                       model.localization_mean if localization_mean is None else localization_mean)
+
+
+# The paper's Fig. 4 sweep (``tandem3d noise-sweep``): from the low preset up to 2.4 % contact noise and to
+# 10 mm localisation noise, one kind raised at a time.
+CONTACT_SWEEP = (0.00025, 0.001, 0.006, 0.012, 0.024)
+LOCALIZATION_SWEEP = (0.0005, 0.002, 0.004, 0.007, 0.010)

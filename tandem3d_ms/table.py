@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from tandem3d_ms.methods import METHODS, evaluate_method
+from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
 
 ROW_KEYS = ("method", "noise", "episodes", "success_rate", "actions_mean", "actions_std", "points_mean", "points_std")
 
@@ -107,8 +108,6 @@ def make_table(methods: list[str], noises: list[str], episodes: int, seed: int =
     return table
 
 
-CONTACT_SWEEP = (0.00025, 0.001, 0.006, 0.012, 0.024)  # 0.025 % (low) to 2.4 %
-LOCALIZATION_SWEEP = (0.0005, 0.002, 0.004, 0.007, 0.010)  # 0.5 mm (low) to 10 mm
 
 
 def noise_sweep(episodes: int, seed: int = 0, methods: tuple[str, ...] = ("tandem3d", "edge-follower"),
