@@ -67,7 +67,9 @@ WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", 
                "iteration", "global_step", "elapsed", "args", "history")
 
 
-def export_weights(source: str | Path, target: str | Path) -> Path:
-    """A shippable checkpoint: the networks and the run's record, without optimiser state or data buffers."""
-    data = load_checkpoint(source, require=("explorer",))
-    return save_checkpoint(target, {k: data[k] for k in WEIGHT_KEYS if k in data})
+def export_weights(source: str | Path, target: str | Path, discriminator_only: bool = False) -> Path:
+    """A shippable checkpoint: the networks and the run's record, without optimiser state or data buffers
+    (and without the explorer, with `discriminator_only`)."""
+    data = load_checkpoint(source, require=("discriminator",) if discriminator_only else ("explorer",))
+    keys = [k for k in WEIGHT_KEYS if not (discriminator_only and k == "explorer")]
+    return save_checkpoint(target, {k: data[k] for k in keys if k in data})

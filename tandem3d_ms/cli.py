@@ -236,12 +236,14 @@ class Export:
     """training checkpoint (e.g. runs/low/latest.pt)"""
     target: tyro.conf.Positional[Path]
     """where to write the weights-only checkpoint"""
+    discriminator_only: bool = False
+    """drop the explorer (for the baselines whose explorer is scripted)"""
 
 
 def export(args: Export) -> Path:
     from tandem3d_ms.checkpoint import export_weights
 
-    path = export_weights(args.source, args.target)
+    path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     return path
 

@@ -141,7 +141,9 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
                     object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool = False,
                     progress: bool = True, **noise_kwargs) -> dict:
     """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method)."""
+    from tandem3d_ms.checkpoint import load_checkpoint, load_state
     from tandem3d_ms.evaluate import load_agent, summarise
+    from tandem3d_ms.models import Discriminator
     from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, make_recognition_envs
 
     if method not in METHODS:
@@ -155,7 +157,12 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
         if not path.is_file():
             raise FileNotFoundError(f"{method} under {noise} noise needs {path}; train it as docs/results.md "
                                     "describes, or pass --checkpoint-dir")
-        explorer, discriminator, data = load_agent(path, all_in_one=spec.discriminator == "none")
+        if spec.explorer == "network":
+            explorer, discriminator, data = load_agent(path, all_in_one=spec.discriminator == "none")
+        else:  # a scripted explorer: the checkpoint's discriminator only
+            data = load_checkpoint(path, require=("discriminator",))
+            discriminator = Discriminator()
+            load_state(discriminator, data["discriminator"], "discriminator", path)
         max_points = int(data.get("max_points", MAX_POINTS))
     threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
     env_kwargs = dict(noise=noise, object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)

@@ -42,9 +42,11 @@ def _tiny_checkpoints(folder):
         for noise in ("low", "high"):
             all_in_one = spec.discriminator == "none"
             explorer = Explorer(num_actions=22 if all_in_one else 12, recency=True)
-            save_checkpoint(folder / f"{spec.weights}_{noise}.pt", dict(
-                explorer=explorer.state_dict(), discriminator=Discriminator().state_dict(), noise=noise,
-                threshold=0.98, max_points=16, explorer_recency=True, num_actions=22 if all_in_one else 12))
+            weights = dict(explorer=explorer.state_dict(), discriminator=Discriminator().state_dict(), noise=noise,
+                           threshold=0.98, max_points=16, explorer_recency=True, num_actions=22 if all_in_one else 12)
+            if spec.explorer != "network":  # as `tandem3d export --discriminator-only` ships them
+                del weights["explorer"]
+            save_checkpoint(folder / f"{spec.weights}_{noise}.pt", weights)
 
 
 @requires_objects
