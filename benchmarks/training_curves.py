@@ -51,7 +51,7 @@ def main() -> None:
                                   ["training success rate", "training success rate", "discriminator batch accuracy"]):
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
-        ax.set_ylim(0, 1)
+        ax.set_ylim(0, 1.05)
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
