@@ -274,7 +274,8 @@ def train(args: Args) -> Path:
     width = args.max_points + 1
 
     discriminator = Discriminator()
-    explorer = Explorer(num_actions=12 + discriminator.num_objects if args.all_in_one else 12, recency=args.recency)
+    num_actions = 12 + (discriminator.num_objects if args.all_in_one else 0)  # All-in-one: one guess per object
+    explorer = Explorer(num_actions=num_actions, recency=args.recency)
     optimizer = torch.optim.Adam(explorer.parameters(), lr=args.learning_rate, eps=1e-5)
     disc_optimizer = torch.optim.Adam(discriminator.parameters(), lr=args.disc_learning_rate)
     buffer = CloudBuffer(args.disc_buffer, args.max_points)
@@ -288,7 +289,6 @@ def train(args: Args) -> Path:
         sampler = TouchSampler([a.surface for a in resolve_objects(YCB10, args.object_dir)], seed=args.seed)
     noise_kwargs = {k: getattr(args, k) for k in ("contact_prob", "localization_mean") if getattr(args, k) is not None}
     noise_model = make_noise(args.noise, **noise_kwargs)
-    num_actions = 12 + (discriminator.num_objects if args.all_in_one else 0)
     demos: list[dict] = []
     demo_path = args.out / "demonstrations.pt"
 
@@ -302,6 +302,22 @@ def train(args: Args) -> Path:
     def draw_synthetic(n):
         clouds, mask, labels = sampler.sample(rng, n, noise_model, max_points=args.max_points)
         return torch.from_numpy(clouds), torch.from_numpy(mask), torch.from_numpy(labels)
+
+    def demo_losses(n):
+        """Behaviour-cloning loss of the actor and critic loss on the labelled returns, on n demonstration
+        steps (the critic's is 0 where no step has a return yet)."""
+        points, mask, demo_actions, demo_returns = step_batch(demos, rng, n, args.max_points, args.recency,
+                                                              guesses=args.all_in_one)
+        logits, value = explorer(points, mask)
+        known = ~torch.isnan(demo_returns)
+        value_loss = 0.5 * ((value[known] - demo_returns[known]) ** 2).mean() if known.any() else value.sum() * 0
+        return nn.functional.cross_entropy(logits, demo_actions), value_loss
+
+    def explorer_step(loss):
+        optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
+        optimizer.step()
 
     def has_clouds(demos):  # (a short demonstration may end before its first touch)
         return any(len(d["readings"]) for d in demos)
@@ -388,16 +404,8 @@ def train(args: Args) -> Path:
                                   args.novelty_radius)
             print(f"the warm-started discriminator ends {ended:.0%} of the demonstrations")
             for step in range(args.bc_steps):
-                points, mask, demo_actions, demo_returns = step_batch(demos, rng, minibatch, args.max_points, args.recency,
-                                                                      guesses=args.all_in_one)
-                logits, value = explorer(points, mask)
-                actor_loss = nn.functional.cross_entropy(logits, demo_actions)
-                known = ~torch.isnan(demo_returns)
-                value_loss = 0.5 * ((value[known] - demo_returns[known]) ** 2).mean() if known.any() else value.sum() * 0
-                optimizer.zero_grad()
-                (actor_loss + args.vf_coef * value_loss).backward()
-                nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
-                optimizer.step()
+                actor_loss, value_loss = demo_losses(minibatch)
+                explorer_step(actor_loss + args.vf_coef * value_loss)
                 if step % 100 == 0 or step == args.bc_steps - 1:
                     print(f"explorer behaviour cloning {step + 1}/{args.bc_steps}: actor loss {actor_loss:.3f}, "
                           f"value loss {float(value_loss.detach()):.4f}")
@@ -505,17 +513,9 @@ def train(args: Args) -> Path:
                 bc_loss = nn.functional.cross_entropy(logits, labels)
                 value_loss = torch.zeros(())
                 if demos:
-                    demo_points, demo_mask, demo_actions, demo_returns = step_batch(
-                        demos, rng, minibatch // 2, args.max_points, True, guesses=args.all_in_one)
-                    demo_logits, demo_value = explorer(demo_points, demo_mask)
-                    bc_loss = 0.5 * (bc_loss + nn.functional.cross_entropy(demo_logits, demo_actions))
-                    known = ~torch.isnan(demo_returns)
-                    if known.any():
-                        value_loss = 0.5 * ((demo_value[known] - demo_returns[known]) ** 2).mean()
-                optimizer.zero_grad()
-                (bc_loss + args.vf_coef * value_loss).backward()
-                nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
-                optimizer.step()
+                    demo_actor_loss, value_loss = demo_losses(minibatch // 2)
+                    bc_loss = 0.5 * (bc_loss + demo_actor_loss)
+                explorer_step(bc_loss + args.vf_coef * value_loss)
             disc_loss, disc_accuracy = discriminator_updates(
                 args.disc_updates * args.dagger_steps // args.num_steps if buffer.size > 0 else 0)
             send_discriminator()
@@ -597,10 +597,7 @@ def train(args: Args) -> Path:
                 loss, policy_loss, value_loss, entropy = ppo_loss(
                     dist.log_prob(b_actions[index]), b_logprobs[index], adv, value, b_returns[index], dist.entropy(),
                     args.clip_coef, args.ent_coef, args.vf_coef)
-                optimizer.zero_grad()
-                loss.backward()
-                nn.utils.clip_grad_norm_(explorer.parameters(), args.max_grad_norm)
-                optimizer.step()
+                explorer_step(loss)
         disc_loss, disc_accuracy = discriminator_updates(args.disc_updates if buffer.size > 0 else 0)
         send_discriminator()
         net_time += time.perf_counter() - t0
