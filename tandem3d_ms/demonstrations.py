@@ -2,7 +2,7 @@
 
 The simulator alone is cheap (hundreds of steps per second per core); the networks are what costs on a
 CPU.  So the trainer can first record episodes of a scripted explorer (``tandem3d_ms.explorers``, the
-edge-follower by default), with no network in the loop, and use them twice:
+trainer's contour expert by default), with no network in the loop, and use them twice:
 
 * every prefix of an episode's readings is a labelled cloud of the kind the env really produces (reachable
   surface, the finger's contact geometry, the sensor noise), to pre-train the discriminator on;

@@ -26,12 +26,15 @@ def load_agent(checkpoint: str | Path, all_in_one: bool = False) -> tuple[Explor
                          "moves plus one guess per object")
     explorer = Explorer(num_actions=num_actions, recency=bool(data.get("explorer_recency", False)))
     load_state(explorer, data["explorer"], "explorer", checkpoint)
-    discriminator = None
-    if not all_in_one:
-        discriminator = Discriminator()
-        load_state(discriminator, data["discriminator"], "discriminator", checkpoint)
-        discriminator.eval()
+    discriminator = None if all_in_one else discriminator_of(data, checkpoint)
     return explorer.eval(), discriminator, data
+
+
+def discriminator_of(data: dict, checkpoint: str | Path) -> Discriminator:
+    """The discriminator in a loaded checkpoint's dict (`checkpoint` names the file in errors)."""
+    discriminator = Discriminator()
+    load_state(discriminator, data["discriminator"], "discriminator", checkpoint)
+    return discriminator.eval()
 
 
 def summarise(episodes: list[dict], object_names=YCB10) -> dict:

@@ -200,25 +200,27 @@ def pose_key(finger_pose: np.ndarray) -> tuple:
     return _lattice_key(np.asarray(finger_pose[:3], dtype=float), _pose_rotation(finger_pose).as_matrix())
 
 
-def lattice_targets(finger_pose: np.ndarray) -> list[tuple]:
-    """The lattice pose each of the 12 actions aims at from `finger_pose` (apex position + quaternion w, x, y,
-    z), ignoring obstacles: translations by 1 cm, rotations by 15 degrees about the workspace axes."""
+def moved_pose(finger_pose: np.ndarray, action: int):
+    """(apex position, scipy Rotation) that `action` aims at from `finger_pose` (apex position + quaternion
+    w, x, y, z), ignoring obstacles: translations by 1 cm, rotations by 15 degrees about the workspace axes
+    through the apex."""
     from scipy.spatial.transform import Rotation
 
-    position = np.asarray(finger_pose[:3], dtype=float)
+    position = np.asarray(finger_pose[:3], dtype=float).copy()
     rotation = _pose_rotation(finger_pose)
-    targets = []
-    for action in range(12):
-        axis, sign = (action % 6) // 2, 1.0 if action % 2 == 0 else -1.0
-        if action < 6:
-            offset = np.zeros(3)
-            offset[axis] = sign * 0.01
-            targets.append(_lattice_key(position + offset, rotation.as_matrix()))
-        else:
-            turn = np.zeros(3)
-            turn[axis] = sign * np.deg2rad(15.0)
-            targets.append(_lattice_key(position, (Rotation.from_rotvec(turn) * rotation).as_matrix()))
-    return targets
+    axis, sign = (action % 6) // 2, 1.0 if action % 2 == 0 else -1.0
+    if action < 6:
+        position[axis] += sign * 0.01
+        return position, rotation
+    turn = np.zeros(3)
+    turn[axis] = sign * np.deg2rad(15.0)
+    return position, Rotation.from_rotvec(turn) * rotation
+
+
+def lattice_targets(finger_pose: np.ndarray) -> list[tuple]:
+    """The lattice pose each of the 12 actions aims at from `finger_pose` (`moved_pose`, as lattice keys)."""
+    return [_lattice_key(position, rotation.as_matrix())
+            for position, rotation in (moved_pose(finger_pose, action) for action in range(12))]
 
 
 class NotGoBackExplorer:
@@ -267,21 +269,11 @@ class InfoGainExplorer:
 
     def hypotheses(self, obs: dict, actions: list[int]) -> np.ndarray:
         """(len(actions), 6) the reading each move is assumed to give: apex after the move, normal -axis."""
-        from scipy.spatial.transform import Rotation
-
         pose = np.asarray(obs["finger_pose"], dtype=float)
-        rotation = _pose_rotation(pose)
         out = np.zeros((len(actions), 6))
         for row, action in enumerate(actions):
-            axis, sign = (action % 6) // 2, 1.0 if action % 2 == 0 else -1.0
-            position, turned = pose[:3].copy(), rotation
-            if action < 6:
-                position[axis] += sign * 0.01
-            else:
-                turn = np.zeros(3)
-                turn[axis] = sign * np.deg2rad(15.0)
-                turned = Rotation.from_rotvec(turn) * rotation
-            out[row, :3], out[row, 3:] = position, turned.as_matrix()[:, 2]  # the tip axis is -z of the finger
+            position, rotation = moved_pose(pose, action)
+            out[row, :3], out[row, 3:] = position, rotation.as_matrix()[:, 2]  # the tip axis is -z of the finger
         return out
 
     def gains(self, obs: dict, actions: list[int]) -> np.ndarray:

@@ -37,7 +37,8 @@ class ICPDiscriminator:
         self.num_objects = len(self.clouds)
 
     def errors(self, positions: np.ndarray) -> np.ndarray:
-        """(K,) the smallest ICP cost of the readings' positions (N, 3) against each object."""
+        """(K,) each object's error for the readings' positions (N, 3): the smallest root-mean-square distance
+        (metres) after ICP over the initial yaws."""
         positions = np.asarray(positions, dtype=np.float64)
         errors = np.full(self.num_objects, np.inf)
         if len(positions) == 0:
@@ -62,9 +63,13 @@ class ICPDiscriminator:
         """(K,) equal probability over the objects matching within the threshold at this step."""
         return self.match_probabilities(self.errors(positions), step)
 
+    def threshold_at(self, step: int) -> float:
+        """The match threshold at this step of the episode (0 once it has decayed away)."""
+        return max(self.threshold - self.decay * step, 0.0)
+
     def match_probabilities(self, errors: np.ndarray, step: int) -> np.ndarray:
         """(K,) equal probability over the objects whose `errors` are within the threshold at this step."""
-        matches = errors < max(self.threshold - self.decay * step, 0.0)
+        matches = errors < self.threshold_at(step)
         if not matches.any():
             return np.full(self.num_objects, 1.0 / self.num_objects)
         return matches / matches.sum()
@@ -90,7 +95,7 @@ class ICPRecognitionWrapper(RecognitionWrapper):
         if count != self._last_count:
             self._last_count = count
             self._errors = np.full(icp.num_objects, np.inf)
-            if count and icp.threshold - icp.decay * step > 0:
+            if count and icp.threshold_at(step) > 0:
                 self._errors = icp.errors(np.asarray(obs["readings"])[max(0, count - self.max_points):count, :3])
         probs = icp.match_probabilities(self._errors, step)
         return int(np.argmax(probs)), float(probs.max())

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch, make_recognition_envs
+
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
 
 
@@ -74,14 +76,11 @@ class NetworkPolicy:
     """A checkpoint's explorer over a batch of envs (moves sampled from its policy, or its argmax)."""
 
     def __init__(self, explorer, max_points: int, seed: int = 0, greedy: bool = False):
-        from tandem3d_ms.recognition import explorer_batch
-
         self.explorer, self.max_points, self.greedy = explorer.eval(), max_points, greedy
         self.generator = torch.Generator().manual_seed(seed)
-        self._batch = explorer_batch
 
     def act(self, obs: dict) -> np.ndarray:
-        points, mask = self._batch(obs, self.max_points, recency=self.explorer.recency)
+        points, mask = explorer_batch(obs, self.max_points, recency=self.explorer.recency)
         with torch.no_grad():
             logits, _ = self.explorer(points, mask)
         if self.greedy:
@@ -141,10 +140,8 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
                     object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool = False,
                     progress: bool = True, **noise_kwargs) -> dict:
     """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method)."""
-    from tandem3d_ms.checkpoint import load_checkpoint, load_state
-    from tandem3d_ms.evaluate import load_agent, summarise
-    from tandem3d_ms.models import Discriminator
-    from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, make_recognition_envs
+    from tandem3d_ms.checkpoint import load_checkpoint
+    from tandem3d_ms.evaluate import discriminator_of, load_agent, summarise
 
     if method not in METHODS:
         raise ValueError(f"method={method!r}; expected one of {list(METHODS)}")
@@ -161,8 +158,7 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
             explorer, discriminator, data = load_agent(path, all_in_one=spec.discriminator == "none")
         else:  # a scripted explorer: the checkpoint's discriminator only
             data = load_checkpoint(path, require=("discriminator",))
-            discriminator = Discriminator()
-            load_state(discriminator, data["discriminator"], "discriminator", path)
+            discriminator = discriminator_of(data, path)
         max_points = int(data.get("max_points", MAX_POINTS))
     threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
     env_kwargs = dict(noise=noise, object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)

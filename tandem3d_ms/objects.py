@@ -91,7 +91,8 @@ def cache_dir() -> Path:
     return Path(os.environ.get(CACHE_DIR_ENV, Path.home() / ".cache" / "tandem3d_ms"))
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` to `path` through a temporary file beside it, so a crash never leaves a torn file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     with os.fdopen(fd, "wb") as f:
@@ -120,10 +121,10 @@ def decompose(mesh_file: Path, params: dict | None = None) -> list[str]:
     names = []
     for i, (vertices, faces) in enumerate(parts):
         name = f"part_{i:03d}.obj"
-        _atomic_write_bytes(folder / name, trimesh.Trimesh(vertices, faces).export(file_type="obj").encode())
+        atomic_write_bytes(folder / name, trimesh.Trimesh(vertices, faces).export(file_type="obj").encode())
         names.append(name)
     # The manifest is written last, so a decomposition killed halfway is redone, never half-used.
-    _atomic_write_bytes(manifest, json.dumps({"source": str(mesh_file), "params": params, "parts": names}).encode())
+    atomic_write_bytes(manifest, json.dumps({"source": str(mesh_file), "params": params, "parts": names}).encode())
     return [str(folder / n) for n in names]
 
 

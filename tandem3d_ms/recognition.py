@@ -112,10 +112,13 @@ class AllInOneWrapper(gym.Wrapper):
     the episode (reward 1 when right).  An episode truncated without a guess has prediction -1 (a failure).
     Wraps a ``CPUGymWrapper``-wrapped TactileRecognize-v0."""
 
-    def __init__(self, env: gym.Env, num_objects: int = 10):
+    def __init__(self, env: gym.Env):
+        from tandem3d_ms.tasks import ACTION_NAMES
+
         super().__init__(env)
-        self.num_moves = int(env.action_space.n)
-        self.action_space = gym.spaces.Discrete(self.num_moves + num_objects)
+        self.num_moves = len(ACTION_NAMES)
+        self.action_names = (*ACTION_NAMES, *(f"guess {name}" for name in env.unwrapped.object_names))
+        self.action_space = gym.spaces.Discrete(len(self.action_names))
         self._last = None
 
     def reset(self, **kwargs):
@@ -125,10 +128,9 @@ class AllInOneWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        if isinstance(action, (bool, np.bool_)) or np.ndim(action) != 0 or int(action) != action \
-                or not 0 <= int(action) < self.action_space.n:
-            raise ValueError(f"action={action!r}; expected an integer in [0, {self.action_space.n})")
-        action = int(action)
+        from tandem3d_ms.tasks import check_action
+
+        action = check_action(action, self.action_names)
         if action < self.num_moves:
             obs, _, terminated, truncated, info = self.env.step(action)
             info["prediction"], info["confidence"] = -1, 0.0

@@ -7,22 +7,20 @@ was in.
 """
 from __future__ import annotations
 
+import io
 import json
-import os
 import time
 from pathlib import Path
 
 from tandem3d_ms.methods import METHODS, evaluate_method
 from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
+from tandem3d_ms.objects import atomic_write_bytes
 
 ROW_KEYS = ("method", "noise", "episodes", "success_rate", "actions_mean", "actions_std", "points_mean", "points_std")
 
 
 def _write_atomically(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(text)
-    os.replace(temporary, path)
+    atomic_write_bytes(path, text.encode())
     return path
 
 
@@ -108,8 +106,6 @@ def make_table(methods: list[str], noises: list[str], episodes: int, seed: int =
     return table
 
 
-
-
 def noise_sweep(episodes: int, seed: int = 0, methods: tuple[str, ...] = ("tandem3d", "edge-follower"),
                 out: str | Path = "docs/results", contact=CONTACT_SWEEP, localization=LOCALIZATION_SWEEP,
                 **kwargs) -> dict:
@@ -156,9 +152,8 @@ def plot_noise_sweep(sweep: dict, path: Path) -> Path:
     axes[0].legend()
     figure.suptitle(f"trained under low noise, tested under more ({sweep['episodes']} episodes per point)")
     figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(path.stem + ".tmp.png")
-    figure.savefig(temporary, dpi=120)
+    png = io.BytesIO()
+    figure.savefig(png, format="png", dpi=120)
     plt.close(figure)
-    os.replace(temporary, path)
+    atomic_write_bytes(path, png.getvalue())
     return path

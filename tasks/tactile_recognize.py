@@ -125,21 +125,22 @@ def quat_wxyz(rotation: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0 else q
 
 
-def check_action(action: Any) -> int:
-    """The action as an int in [0, 12), or a ValueError naming what was given."""
+def check_action(action: Any, names: tuple[str, ...] = ACTION_NAMES) -> int:
+    """The action as an int in [0, len(names)), or a ValueError naming what was given."""
+    n = len(names)
     value = action
     if isinstance(value, torch.Tensor):
         value = value.detach().cpu().numpy()
     if isinstance(value, np.ndarray):
         if value.size != 1 or value.ndim > 1:
-            raise ValueError(f"action {action!r} has shape {value.shape}; expected one integer in [0, 12)")
+            raise ValueError(f"action {action!r} has shape {value.shape}; expected one integer in [0, {n})")
         if not np.issubdtype(value.dtype, np.integer):
-            raise ValueError(f"action {action!r} has dtype {value.dtype}; expected an integer in [0, 12)")
+            raise ValueError(f"action {action!r} has dtype {value.dtype}; expected an integer in [0, {n})")
         value = int(value.reshape(()))
     elif isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"action {action!r} of type {type(action).__name__}; expected an integer in [0, 12)")
-    if not 0 <= int(value) < len(ACTION_NAMES):
-        raise ValueError(f"action {action!r} is out of range; expected an integer in [0, 12): {ACTION_NAMES}")
+        raise ValueError(f"action {action!r} of type {type(action).__name__}; expected an integer in [0, {n})")
+    if not 0 <= int(value) < n:
+        raise ValueError(f"action {action!r} is out of range; expected an integer in [0, {n}): {names}")
     return int(value)
 
 

@@ -29,7 +29,7 @@ def test_all_in_one_ends_on_a_prediction_and_pays_only_a_right_one():
         assert info["success"] is guess_right and reward == float(guess_right)
         assert int(info["count_steps"]) == steps  # a guess is not a move
     for bad in (22, -1, 2.5, np.array([1, 2])):
-        with pytest.raises(ValueError, match="action="):
+        with pytest.raises(ValueError, match=r"action .*expected (an|one) integer in \[0, 22\)"):
             env.step(bad)
     env.close()
 
