@@ -26,6 +26,7 @@ import math
 from typing import Any
 
 import numpy as np
+import trimesh
 import sapien
 import torch
 from gymnasium import spaces
@@ -43,7 +44,7 @@ from tandem3d_ms.noise import make_noise
 from tandem3d_ms.objects import YCB10, resolve_objects
 
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "+roll", "-roll", "+pitch", "-pitch", "+yaw", "-yaw")
-WORKSPACE_LOW = np.array([-0.15, -0.15, 0.0])
+WORKSPACE_LOW = np.array([-0.15, -0.15, 0.0])  # z: the unshifted table top; the episode's floor: workspace_low()
 WORKSPACE_HIGH = np.array([0.15, 0.15, 0.35])
 TRANSLATION_STEP = 0.01
 ROTATION_STEP = np.deg2rad(15.0)
@@ -52,6 +53,7 @@ SUBSTEP_DISPLACEMENT = 1e-3  # no finger point moves more than this between chec
 FINGER_CONTACT_OFFSET = 0.02  # PhysX reports contacts (with their separation) within this distance
 OBJECT_CONTACT_OFFSET = 0.001
 BACKFACE_SEPARATION = -SUBSTEP_DISPLACEMENT
+PHANTOM_DISTANCE = 5e-3  # a deep contact whose point lies farther than this outside the true surface is ignored
 SEPARATION_MARGIN = 3e-3  # slack for PhysX separations: near mesh edges they run up to ~2.5 mm high
 TABLE_SHIFT = 0.02  # the table (and the object on it) moves in height by U(-2, 2) cm
 TABLE_HALF_SIZE = (0.4, 0.4, 0.05)
@@ -246,6 +248,7 @@ class TactileRecognizeEnv(BaseEnv):
         self._px = self.scene.px
         self._finger_entity = self.agent.finger_component.entity
         self._object_entities = [obj._objs[0] for obj in self.objects]
+        self._surface_queries: dict[int, trimesh.proximity.ProximityQuery] = {}  # built on first need
         self._table_entity = self.table._objs[0]
 
     # ------------------------------------------------------------------ episodes
@@ -339,13 +342,20 @@ class TactileRecognizeEnv(BaseEnv):
             return self.finger_pos + self._lattice.offsets[move][k], self.finger_rot
         return self.finger_pos, self._lattice.rotations[move - 6][k] @ self.finger_rot
 
+    def workspace_low(self) -> np.ndarray:
+        """The box's lower corner.  Its floor is the table, which moves with the episode's table shift (a
+        fixed floor at z = 0 kept the tip off the bottom of the bowl on a lowered table, and the finger went
+        down for the rest of the episode): a move down is collision-checked a full step below the table top,
+        so the table, not the box, stops it, as a touch (`touched_table`)."""
+        return np.array([WORKSPACE_LOW[0], WORKSPACE_LOW[1], self.table_shift - TRANSLATION_STEP])
+
     def _move(self, move: int) -> None:
         n = self._lattice.count(move)
         flags = dict(blocked=False, out_of_bounds=False, touched_object=False, touched_mount=False,
                      touched_table=False, fake_reading=False)
         reading = None
         end_pos, _ = self._subpose(move, n)
-        if np.any(end_pos < WORKSPACE_LOW - 1e-9) or np.any(end_pos > WORKSPACE_HIGH + 1e-9):
+        if np.any(end_pos < self.workspace_low() - 1e-9) or np.any(end_pos > WORKSPACE_HIGH + 1e-9):
             flags["out_of_bounds"] = True
             last_free, contact = 0, None
         else:
@@ -420,6 +430,21 @@ class TactileRecognizeEnv(BaseEnv):
         self._separation_bound = 0.0  # unknown: the next move checks from its first sub-pose
         return n, None
 
+    def _phantom(self, other, position: np.ndarray) -> bool:
+        """Whether a deep contact with the object is one PhysX made up: its point lies outside the object's
+        true surface, far from it (measured: 26 mm out, beside the potted meat can under its lid's rim,
+        reported 33 mm deep; such a contact blocks every move away from it and leaves the finger stuck for
+        good).  The point of a real under-reported penetration lies inside the object or on its surface."""
+        if other is not self._object_entities[self.object_id]:
+            return False
+        pose = self.object_pose
+        local = Rotation.from_quat(pose[[4, 5, 6, 3]]).inv().apply(position - pose[:3])
+        query = self._surface_queries.get(self.object_id)
+        if query is None:
+            query = self._surface_queries[self.object_id] = trimesh.proximity.ProximityQuery(
+                self.object_assets[self.object_id].surface)
+        return float(query.signed_distance(local[None])[0]) < -PHANTOM_DISTANCE  # (trimesh: > 0 inside)
+
     def _query(self, pos: np.ndarray, rot: np.ndarray):
         """Place the finger and let PhysX report contacts: (least separation, touch contact or None)."""
         self.agent.teleport(pos, rot)
@@ -444,7 +469,8 @@ class TactileRecognizeEnv(BaseEnv):
                     # the way in, whose normal points towards it: that one blocks, without a reading.
                     position = np.asarray(point.position, dtype=np.float64)
                     towards_axis = pos + rot @ FINGER.axis_point(rot.T @ (position - pos)) - position
-                    if sign * float(np.dot(point.normal, towards_axis)) > 0.0:
+                    if sign * float(np.dot(point.normal, towards_axis)) > 0.0 and \
+                            not self._phantom(other, position):
                         deep = other
                     if deep is not None:
                         deep_separation = min(deep_separation, float(point.separation))

@@ -260,10 +260,7 @@ def test_bad_kwargs_are_refused():
 def test_mount_and_table_block_without_a_reading(env):
     """Touches of the non-sensing mount and of the table stop the finger but give no reading."""
     base = env.unwrapped
-    # The apex may not go below z = 0: take an episode whose table is raised, so the table is reachable.
-    seed = next(s for s in range(100) if env.reset(seed=s, options={"object_name": "024_bowl"}) and
-                base.table_shift > 0.003)
-    env.reset(seed=seed, options={"object_name": "024_bowl"})
+    env.reset(seed=0, options={"object_name": "024_bowl"})
     # Table: go down at a corner of the workspace, away from the object.
     for action in [0] * 14 + [2] * 14:
         env.step(action)
@@ -310,3 +307,55 @@ def test_a_finger_already_inside_the_object_is_let_out(env, monkeypatch):
         monkeypatch.undo()
     assert heights[False] == pytest.approx(0.0, abs=1e-6)  # without the escape: stuck where it is
     assert heights[True] > 0.005
+
+
+@requires_objects
+def test_a_deep_contact_made_up_by_physx_does_not_hold_the_finger(env, monkeypatch):
+    """Beside the potted meat can, under its lid's rim, PhysX reports a 33 mm deep contact whose point lies
+    26 mm outside the can: it blocked every move away (the finger pressed there for the rest of the
+    episode).  Contacts whose point lies outside the true surface are ignored; the finger backs off."""
+    moved = {}
+    for trust_physx in (True, False):
+        env.reset(seed=10, options={"object_name": "010_potted_meat_can"})
+        base = env.unwrapped
+        if trust_physx:
+            monkeypatch.setattr(base, "_phantom", lambda *args: False)
+        base.finger_pos = np.array([-0.038, -0.027, 0.063])  # where a contour-following episode came to press
+        base.agent.teleport(base.finger_pos, base.finger_rot)
+        base._separation_bound = 0.0
+        start = base.finger_pos.copy()
+        _, _, _, _, info = env.step(1)  # -x: away from the can's side
+        moved[trust_physx] = base.finger_pos - start
+        monkeypatch.undo()
+    assert np.allclose(moved[True], 0.0)  # PhysX's contact alone: stuck
+    np.testing.assert_allclose(moved[False], [-TRANSLATION_STEP, 0, 0], atol=1e-9)
+    assert not info["blocked"]
+
+
+@requires_objects
+def test_the_table_is_the_floor_of_the_workspace(env):
+    """On a lowered table the tip goes below z = 0: down to the table at a corner (a touch, not out of
+    bounds), and into the bowl to its bottom (a reading, where a floor at z = 0 left the finger going down
+    for the rest of the episode)."""
+    seeds = [s for s in range(60) if env.reset(seed=s, options={"object_name": "024_bowl"}) and
+             env.unwrapped.table_shift < -0.012][:3]
+    assert seeds
+    base = env.unwrapped
+    for seed in seeds:
+        env.reset(seed=seed, options={"object_name": "024_bowl"})
+        for _ in range(40):  # straight down at the centre, over the bowl
+            obs, _, _, _, info = env.step(5)
+            assert not info["out_of_bounds"]
+            if obs["new_reading"]:
+                break
+        assert obs["new_reading"] and info["touched_object"]
+        env.reset(seed=seed, options={"object_name": "024_bowl"})
+        for action in [0] * 14 + [2] * 14:  # a corner, away from the bowl
+            env.step(action)
+        for _ in range(40):
+            obs, _, _, _, info = env.step(5)
+            assert not info["out_of_bounds"]
+            if info["blocked"]:
+                break
+        assert info["touched_table"] and int(obs["num_readings"]) == 0
+        assert base.finger_pos[2] < 0.0 and 0.0 <= base.finger_pos[2] - base.table_shift < 0.0025
