@@ -63,8 +63,8 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | Path
                               f"({str(error).splitlines()[0]})") from None
 
 
-WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "explorer_recency", "num_actions",
-               "iteration", "global_step", "elapsed", "args", "history")
+WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "explorer_recency", "explorer_counters",
+               "num_actions", "iteration", "global_step", "elapsed", "args", "history")
 
 
 def export_weights(source: str | Path, target: str | Path, discriminator_only: bool = False) -> Path:

@@ -206,7 +206,7 @@ def render(args: Render) -> list[Path]:
                 cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
             frames.append(frame)
             points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, max_points,
-                                         recency=explorer.recency)
+                                         recency=explorer.recency, counters=explorer.counters)
             with torch.no_grad():
                 logits, _ = explorer(points, mask)
             action = int(torch.multinomial(logits[0].softmax(-1), 1, generator=generator))

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from tandem3d_ms.checkpoint import load_checkpoint, save_checkpoint
-from tandem3d_ms.models import Discriminator, explorer_points
+from tandem3d_ms.models import COUNTER_FEATURES, Discriminator, explorer_counters, explorer_points
 from tandem3d_ms.recognition import readings_batch
 
 
@@ -123,9 +123,10 @@ def step_inputs(demo: dict, t: int, max_points: int) -> tuple[np.ndarray, np.nda
 
 
 def step_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_points: int, recency: bool = False,
-               guesses: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Random demonstration steps: (explorer points (B, P + 1, 7, or 8 with `recency`), mask, actions (B,),
-    returns (B,)).
+               guesses: bool = False, counters: bool = False
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random demonstration steps: (explorer points (B, P + 1, 7, or 8 with `recency`, plus
+    ``models.COUNTER_FEATURES`` with `counters`), mask, actions (B,), returns (B,)).
 
     With `guesses` (the All-in-one network's 12 moves + one guess per object), a step at or after the one at
     which `label_returns` found the discriminator sure (``end``) is labelled with the guess 12 + label.
@@ -138,10 +139,14 @@ def step_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_poin
     tip = np.zeros((batch, 6), np.float32)
     actions = np.zeros(batch, np.int64)
     returns = np.full(batch, np.nan, np.float32)
+    counts = np.zeros((batch, COUNTER_FEATURES), np.float32)
     for b in range(batch):
         demo = demos[rng.integers(len(demos))]
         t = int(rng.integers(len(demo["actions"])))
         cloud, cloud_ages, tip[b] = step_inputs(demo, t, max_points)
+        if counters:  # over every reading so far (a demonstration never outgrows the env's buffer)
+            count = int(demo["counts"][t])
+            counts[b] = explorer_counters(demo["readings"][:count], int(cloud_ages[-1]) if count else None)
         readings[b, :len(cloud)], ages[b, :len(cloud)], mask[b, :len(cloud)] = cloud, cloud_ages, True
         actions[b] = demo["actions"][t]
         if guesses and 0 < demo.get("end", 0) <= t:
@@ -150,7 +155,8 @@ def step_batch(demos: list[dict], rng: np.random.Generator, batch: int, max_poin
             returns[b] = demo["returns"][t]
     points, point_mask = explorer_points(torch.from_numpy(readings), torch.from_numpy(mask),
                                          torch.from_numpy(tip[:, :3]), torch.from_numpy(tip[:, 3:]),
-                                         torch.from_numpy(ages) if recency else None)
+                                         torch.from_numpy(ages) if recency else None,
+                                         torch.from_numpy(counts) if counters else None)
     width = 1 + max(1, int(mask.sum(1).max()))
     return points[:, :width], point_mask[:, :width], torch.from_numpy(actions), torch.from_numpy(returns)
 

@@ -24,7 +24,8 @@ def load_agent(checkpoint: str | Path, all_in_one: bool = False) -> tuple[Explor
     if all_in_one and num_actions <= 12:
         raise ValueError(f"{checkpoint}: an explorer with {num_actions} actions; an all-in-one checkpoint has 12 "
                          "moves plus one guess per object")
-    explorer = Explorer(num_actions=num_actions, recency=bool(data.get("explorer_recency", False)))
+    explorer = Explorer(num_actions=num_actions, recency=bool(data.get("explorer_recency", False)),
+                        counters=bool(data.get("explorer_counters", False)))
     load_state(explorer, data["explorer"], "explorer", checkpoint)
     discriminator = None if all_in_one else discriminator_of(data, checkpoint)
     return explorer.eval(), discriminator, data

@@ -80,7 +80,8 @@ class NetworkPolicy:
         self.generator = torch.Generator().manual_seed(seed)
 
     def act(self, obs: dict) -> np.ndarray:
-        points, mask = explorer_batch(obs, self.max_points, recency=self.explorer.recency)
+        points, mask = explorer_batch(obs, self.max_points, recency=self.explorer.recency,
+                                      counters=self.explorer.counters)
         with torch.no_grad():
             logits, _ = self.explorer(points, mask)
         if self.greedy:

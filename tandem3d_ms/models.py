@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import torch
 from torch import nn
 
@@ -147,6 +149,32 @@ class Discriminator(nn.Module):
 RECENCY_STEPS = 8.0  # a reading's recency is exp(-age / RECENCY_STEPS), age in steps (0: the last move's)
 
 
+COUNTER_AGES = 20  # steps since the newest reading, one-hot up to this many (the last slot: this many or more)
+COUNTER_FEATURES = COUNTER_AGES + 4 + 8 + 4
+SIDE_NORMAL_Z = 0.7  # a reading whose normal has |z| below this is on a side; one with z at or above it, on top
+
+
+def explorer_counters(readings: np.ndarray, newest_age: int | None) -> np.ndarray:
+    """(COUNTER_FEATURES,) counts about a cloud that a network over the cloud cannot compute exactly, and
+    which the contour expert's moves (``explorers.ContourExplorer``) depend on: the steps since the newest
+    reading (one-hot, and modulo 4), the number of side readings modulo 8, and the run of top readings at the
+    end of the cloud (in threes, modulo 4).  `readings` (N, 6) are all the readings so far (oldest first);
+    all zeros before the first."""
+    out = np.zeros(COUNTER_FEATURES, np.float32)
+    if len(readings) == 0 or newest_age is None:
+        return out
+    age = int(newest_age)
+    out[min(age, COUNTER_AGES - 1)] = 1.0
+    out[COUNTER_AGES + age % 4] = 1.0
+    normal_z = np.asarray(readings, dtype=np.float64)[:, 5]
+    out[COUNTER_AGES + 4 + int((np.abs(normal_z) < SIDE_NORMAL_Z).sum()) % 8] = 1.0
+    on_top = normal_z[::-1] >= SIDE_NORMAL_Z
+    tops = len(on_top) if on_top.all() else int(np.argmin(on_top))
+    if tops:
+        out[COUNTER_AGES + 12 + ((tops - 1) // 3) % 4] = 1.0
+    return out
+
+
 class Explorer(nn.Module):
     """Readings plus one point for the finger (tip, axis in the normal slot), with a flag bit (7-d points),
     through its own PointNet++ to an actor (12 logits) and a critic.
@@ -154,28 +182,42 @@ class Explorer(nn.Module):
     With ``recency`` every point gets one more feature (8-d points): exp(-age / RECENCY_STEPS) for a reading
     and, for the finger, that of the newest reading (0 before any).  A cloud is a set, so without it the
     explorer cannot tell which reading just came, which a contour-following move depends on.
+
+    With ``counters`` the finger point also carries `explorer_counters` (COUNTER_FEATURES more channels, zero
+    on the readings), which go past the PointNet++ straight to the actor and critic: counts over a cloud are
+    what a max-pooled set network gets wrong, and an expert that counts cannot be imitated without them.
     """
 
-    def __init__(self, num_actions: int = 12, recency: bool = False):
+    def __init__(self, num_actions: int = 12, recency: bool = False, counters: bool = False):
         super().__init__()
-        self.recency = bool(recency)
+        self.recency, self.counters = bool(recency), bool(counters)
+        self.point_channels = 7 + self.recency
+        extra = COUNTER_FEATURES if self.counters else 0
+        self.channels = self.point_channels + extra
         self.encoder = PointNet2(in_features=4 + self.recency)
-        self.actor = mlp([1024, 256, 128, num_actions], last_activation=False)
-        self.critic = mlp([1024, 256, 128, 1], last_activation=False)
+        self.actor = mlp([1024 + extra, 256, 128, num_actions], last_activation=False)
+        self.critic = mlp([1024 + extra, 256, 128, 1], last_activation=False)
         nn.init.orthogonal_(self.actor[-1].weight, 0.01)  # near-uniform first policy (CleanRL)
         nn.init.zeros_(self.actor[-1].bias)
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        feature = self.encoder(points, mask)
+        if points.shape[-1] != self.channels:
+            raise ValueError(f"explorer points with {points.shape[-1]} channels; this explorer reads {self.channels} "
+                             f"(recency={self.recency}, counters={self.counters})")
+        feature = self.encoder(points[..., :self.point_channels], mask)
+        if self.counters:
+            feature = torch.cat([feature, points[:, 0, self.point_channels:]], dim=-1)  # the finger's counters
         return self.actor(feature), self.critic(feature).squeeze(-1)
 
 
 def explorer_points(readings: torch.Tensor, mask: torch.Tensor, tip_pos: torch.Tensor,
-                    tip_axis: torch.Tensor, ages: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                    tip_axis: torch.Tensor, ages: torch.Tensor | None = None,
+                    counters: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """(B, N, 6) readings + finger -> (B, N + 1, 7) explorer points (flag 1 marks the finger) and mask.
 
-    With `ages` (B, N: steps since each reading) the points are (B, N + 1, 8), the last feature the
-    recency of `Explorer`.
+    With `ages` (B, N: steps since each reading) the points get one more feature, the recency of
+    `Explorer`; with `counters` (B, COUNTER_FEATURES: `explorer_counters`) COUNTER_FEATURES more, set on the
+    finger point and zero on the readings.
     """
     flags = torch.zeros(*readings.shape[:2], 1, dtype=readings.dtype, device=readings.device)
     finger = torch.cat([tip_pos, tip_axis, torch.ones_like(tip_pos[:, :1])], dim=-1)[:, None]
@@ -184,4 +226,8 @@ def explorer_points(readings: torch.Tensor, mask: torch.Tensor, tip_pos: torch.T
         recency = torch.exp(-ages.to(readings.dtype) / RECENCY_STEPS) * mask
         newest = recency.max(1, keepdim=True).values if recency.shape[1] else recency.new_zeros(len(recency), 1)
         points = torch.cat([points, torch.cat([newest, recency], dim=1)[..., None]], dim=-1)
+    if counters is not None:
+        extra = points.new_zeros(*points.shape[:2], counters.shape[-1])
+        extra[:, 0] = counters.to(points.dtype)
+        points = torch.cat([points, extra], dim=-1)
     return points, torch.cat([torch.ones_like(mask[:, :1]), mask], dim=1)

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from tandem3d_ms.models import Discriminator, explorer_points
+from tandem3d_ms.models import Discriminator, explorer_counters, explorer_points
 
 DEFAULT_THRESHOLD = 0.98
 MAX_POINTS = 128  # the networks read the most recent readings, up to this many
@@ -84,9 +84,10 @@ class RecognitionWrapper(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def explorer_batch(obs: dict, max_points: int = MAX_POINTS, width: int | None = None, recency: bool = False
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batched observations -> explorer points (B, P + 1, 7, or 8 with `recency`) and mask (finger point first).
+def explorer_batch(obs: dict, max_points: int = MAX_POINTS, width: int | None = None, recency: bool = False,
+                   counters: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Batched observations -> explorer points (B, P + 1, 7, or 8 with `recency`, plus
+    ``models.COUNTER_FEATURES`` with `counters`) and mask (finger point first).
 
     `width` fixes P (for rollout storage); by default it is the longest cloud in the batch.
     """
@@ -104,7 +105,14 @@ def explorer_batch(obs: dict, max_points: int = MAX_POINTS, width: int | None = 
             ages = torch.cat([ages, ages.new_zeros(ages.shape[0], pad)], 1)
     tip_pos = torch.as_tensor(np.asarray(obs["tip_pos"], dtype=np.float32))
     tip_axis = torch.as_tensor(np.asarray(obs["tip_axis"], dtype=np.float32))
-    return explorer_points(readings, mask, tip_pos, tip_axis, ages)
+    counts = None
+    if counters:  # over every reading in the buffer, not only the max_points the network reads
+        all_readings, num, steps = (np.asarray(obs[k]) for k in ("readings", "num_readings", "reading_steps"))
+        now = np.asarray(obs["steps"]).reshape(-1)
+        counts = torch.from_numpy(np.stack([
+            explorer_counters(all_readings[i, :int(n)], int(now[i] - steps[i, int(n) - 1]) if n else None)
+            for i, n in enumerate(num.reshape(-1))]))
+    return explorer_points(readings, mask, tip_pos, tip_axis, ages, counts)
 
 
 class AllInOneWrapper(gym.Wrapper):

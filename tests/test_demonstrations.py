@@ -9,7 +9,7 @@ from conftest import make_env, requires_objects
 from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch, step_inputs)
 from tandem3d_ms.explorers import ContourExplorer, EdgeFollowerExplorer, InfoGainExplorer, lattice_targets
-from tandem3d_ms.models import RECENCY_STEPS, explorer_points
+from tandem3d_ms.models import COUNTER_AGES, COUNTER_FEATURES, RECENCY_STEPS, explorer_counters, explorer_points
 from tandem3d_ms.recognition import explorer_batch
 
 
@@ -171,6 +171,44 @@ def test_recency_inputs_from_demonstrations_equal_the_envs():
             assert int(obs["reading_steps"][int(obs["num_readings"]) - 1]) == int(obs["steps"]) == t + 1
     env.close()
     assert compared >= 20
+
+
+def test_counters_count_what_the_contour_expert_counts():
+    side, top = [0, 0, 0.05, 1.0, 0, 0], [0, 0, 0.08, 0, 0, 1.0]
+    readings = np.array([side, side, side, top, top, top, top], np.float32)
+    counters = explorer_counters(readings, newest_age=6)
+    hot = np.flatnonzero(counters)
+    assert list(hot) == [6, COUNTER_AGES + 2, COUNTER_AGES + 4 + 3, COUNTER_AGES + 12 + 1]  # age, age % 4, sides % 8, (tops - 1) // 3
+    assert explorer_counters(readings, newest_age=50)[COUNTER_AGES - 1] == 1.0  # ages past the one-hot: its last slot
+    assert not explorer_counters(readings[:0], None).any()
+    assert np.flatnonzero(explorer_counters(readings[:3], 0))[-1] == COUNTER_AGES + 4 + 3  # no top run: no slot
+
+
+@requires_objects
+def test_counter_inputs_from_demonstrations_equal_the_envs():
+    """With counters, behaviour cloning (step_batch over a demonstration) and the env's observation
+    (explorer_batch) give the finger point the same counts, and they follow the env's step count."""
+    demo = record_demonstrations(1, steps=80, num_workers=1, seed=5, noise="low")[0]
+    env = make_env(noise="low", max_episode_steps=100)
+    obs, _ = env.reset(seed=5 * 1000 * 100_000)
+    from_env = []
+    for action in demo["actions"]:
+        points, _ = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, 8, recency=True, counters=True)
+        assert points.shape[-1] == 8 + COUNTER_FEATURES and not points[0, 1:, 8:].any()  # on the finger only
+        count = int(obs["num_readings"])
+        if count:
+            since = int(obs["steps"]) - int(obs["reading_steps"][count - 1])
+            assert points[0, 0, 8 + min(since, COUNTER_AGES - 1)] == 1.0
+        from_env.append(points[0, 0, 8:])
+        obs, _, _, _, _ = env.step(int(action))
+    env.close()
+    rng, replay = np.random.default_rng(0), np.random.default_rng(0)
+    points, _, _, _ = step_batch([demo], rng, 64, 8, recency=True, counters=True)
+    for b in range(64):
+        replay.integers(1)
+        t = int(replay.integers(len(demo["actions"])))
+        torch.testing.assert_close(points[b, 0, 8:], from_env[t])
+    assert sum(bool(c.any()) for c in from_env) > 40
 
 
 class ScoreDiscriminator(torch.nn.Module):

@@ -178,7 +178,7 @@ def test_checkpoints_refuse_missing_truncated_and_foreign_files(tmp_path):
 TINY = ["--num-envs", "2", "--num-steps", "16", "--warm-start-steps", "3", "--disc-updates", "1",
         "--demo-episodes", "2", "--demo-steps", "40", "--bc-steps", "2", "--demo-fraction", "0.25",
         "--max-episode-steps", "30", "--checkpoint-every", "1", "--no-tensorboard", "--max-points", "16",
-        "--dagger-iterations", "1", "--dagger-steps", "8", "--dagger-bc-steps", "2"]
+        "--dagger-iterations", "1", "--dagger-steps", "8", "--dagger-bc-steps", "2", "--counters"]
 DAGGER_STEPS = 1 * 8 * 2  # rounds x steps x envs, counted in global_step before PPO
 
 
@@ -202,11 +202,11 @@ def test_tiny_train_checkpoint_resume_after_kill_and_eval(tmp_path):
     args = Args(out=out, resume=True, total_timesteps=(killed_at + 2) * 32, num_envs=2, num_steps=16,
                 warm_start_steps=3, disc_updates=1, max_episode_steps=30, checkpoint_every=1, tensorboard=False,
                 max_points=16, demo_episodes=2, demo_steps=40, bc_steps=2, demo_fraction=0.25, dagger_iterations=1,
-                dagger_steps=8, dagger_bc_steps=2)
+                dagger_steps=8, dagger_bc_steps=2, counters=True)
     train(args)
     data = load_checkpoint(out / "latest.pt", require=("explorer", "discriminator", "iteration"))
     assert data["iteration"] == killed_at + 2 and data["global_step"] == DAGGER_STEPS + (killed_at + 2) * 32
-    assert data["explorer_recency"] and data["num_actions"] == 12
+    assert data["explorer_recency"] and data["explorer_counters"] and data["num_actions"] == 12
     history = json.loads(data["history"])
     assert [row["iteration"] for row in history][-3:] == [killed_at, killed_at + 1, killed_at + 2]
     assert (out / "progress.csv").read_text().count("\n") >= killed_at + 2
@@ -245,7 +245,7 @@ def test_dagger_rounds_resume_after_kill(tmp_path):
     assert not (out / "latest.pt").exists()
     train(Args(out=out, resume=True, total_timesteps=0, num_envs=2, num_steps=16, warm_start_steps=3, disc_updates=1,
                max_episode_steps=30, tensorboard=False, max_points=16, demo_episodes=2, demo_steps=40, bc_steps=2,
-               demo_fraction=0.25, dagger_iterations=killed_at + 1, dagger_steps=8, dagger_bc_steps=2))
+               demo_fraction=0.25, dagger_iterations=killed_at + 1, dagger_steps=8, dagger_bc_steps=2, counters=True))
     done = load_checkpoint(out / "dagger.pt", require=("round", "dagger"))
     assert done["round"] == killed_at + 1 and len(done["dagger"]["actions"]) == (killed_at + 1) * 8 * 2
     assert torch.equal(done["dagger"]["actions"][:killed_at * 16], saved["dagger"]["actions"])

@@ -126,6 +126,9 @@ class Args:
     recency: bool = True
     """give the explorer each reading's recency (``models.Explorer``): a cloud alone does not say which reading
     just came (False: the paper's 7-d explorer input)"""
+    counters: bool = False
+    """also give the explorer the counts the contour expert's moves depend on (``models.explorer_counters``: steps
+    since the newest reading, side readings, the run of top readings), which a set network cannot count"""
     paper: bool = False
     """the published recipe: no warm start, no synthetic data, no touch reward, no recency"""
     checkpoint_every: int = 5
@@ -244,7 +247,7 @@ def train(args: Args) -> Path:
         args = dataclasses.replace(args, demo_episodes=0, warm_start_steps=0, bc_steps=0, dagger_iterations=0,
                                    synthetic_fraction=0.0,
                                    demo_fraction=0.0, touch_reward=0.0, init=None,
-                                   recency=False)
+                                   recency=False, counters=False)
     for name in ("synthetic_fraction", "demo_fraction"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}; expected a share in [0, 1]")
@@ -275,7 +278,7 @@ def train(args: Args) -> Path:
 
     discriminator = Discriminator()
     num_actions = 12 + (discriminator.num_objects if args.all_in_one else 0)  # All-in-one: one guess per object
-    explorer = Explorer(num_actions=num_actions, recency=args.recency)
+    explorer = Explorer(num_actions=num_actions, recency=args.recency, counters=args.counters)
     optimizer = torch.optim.Adam(explorer.parameters(), lr=args.learning_rate, eps=1e-5)
     disc_optimizer = torch.optim.Adam(discriminator.parameters(), lr=args.disc_learning_rate)
     buffer = CloudBuffer(args.disc_buffer, args.max_points)
@@ -307,7 +310,7 @@ def train(args: Args) -> Path:
         """Behaviour-cloning loss of the actor and critic loss on the labelled returns, on n demonstration
         steps (the critic's is 0 where no step has a return yet)."""
         points, mask, demo_actions, demo_returns = step_batch(demos, rng, n, args.max_points, args.recency,
-                                                              guesses=args.all_in_one)
+                                                              guesses=args.all_in_one, counters=args.counters)
         logits, value = explorer(points, mask)
         known = ~torch.isnan(demo_returns)
         value_loss = 0.5 * ((value[known] - demo_returns[known]) ** 2).mean() if known.any() else value.sum() * 0
@@ -338,7 +341,7 @@ def train(args: Args) -> Path:
         return [torch.cat(tensors) for tensors in zip(*parts)]
 
     dagger_path = args.out / "dagger.pt"
-    dagger = DaggerBuffer(args.dagger_iterations * args.dagger_steps * args.num_envs, width)
+    dagger = DaggerBuffer(args.dagger_iterations * args.dagger_steps * args.num_envs, width, explorer.channels)
     start_round = 1
     resume_ppo = args.resume and checkpoint_path.is_file()
     def restore(path, progress_key):
@@ -476,7 +479,8 @@ def train(args: Args) -> Path:
             generator=generator.get_state(), torch_rng=torch.get_rng_state(), numpy_seed=numpy_seed,
             global_step=global_step, elapsed=elapsed, history=json.dumps(history),
             args=json.dumps({k: str(v) for k, v in vars(args).items()}), noise=args.noise, threshold=args.threshold,
-            max_points=args.max_points, explorer_recency=args.recency, num_actions=num_actions, **progress))
+            max_points=args.max_points, explorer_recency=args.recency, explorer_counters=args.counters,
+            num_actions=num_actions, **progress))
         return np.random.default_rng(numpy_seed)  # a resumed run continues from the same numpy state
 
     if not resume_ppo and start_round <= args.dagger_iterations:
@@ -488,7 +492,8 @@ def train(args: Args) -> Path:
         for round_ in range(start_round, args.dagger_iterations + 1):
             start, episodes = time.perf_counter(), []
             for _ in range(args.dagger_steps):
-                points, mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=True)
+                points, mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=True,
+                                              counters=args.counters)
                 with torch.no_grad():
                     logits, _ = explorer(points, mask)
                 student = torch.distributions.Categorical(logits=logits).sample()
@@ -535,10 +540,10 @@ def train(args: Args) -> Path:
                                                          discriminator=discriminator.state_dict(),
                                                          noise=args.noise, threshold=args.threshold,
                                                          max_points=args.max_points, explorer_recency=args.recency,
-                                                         num_actions=num_actions))
+                                                         explorer_counters=args.counters, num_actions=num_actions))
     obs, _ = envs.reset(seed=[args.seed * 1000 + start_iteration * 100 + i for i in range(args.num_envs)])
     next_done = torch.zeros(args.num_envs)
-    points_buf = torch.zeros(args.num_steps, args.num_envs, width, 7 + args.recency)
+    points_buf = torch.zeros(args.num_steps, args.num_envs, width, explorer.channels)
     mask_buf = torch.zeros(args.num_steps, args.num_envs, width, dtype=torch.bool)
     actions = torch.zeros(args.num_steps, args.num_envs, dtype=torch.long)
     logprobs, rewards, dones, values = (torch.zeros(args.num_steps, args.num_envs) for _ in range(4))
@@ -552,7 +557,8 @@ def train(args: Args) -> Path:
         episodes = []
         for step in range(args.num_steps):
             t0 = time.perf_counter()
-            points, mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=args.recency)
+            points, mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=args.recency,
+                                          counters=args.counters)
             points_buf[step], mask_buf[step], dones[step] = points, mask, next_done
             with torch.no_grad():
                 logits, value = explorer(points, mask)
@@ -580,7 +586,8 @@ def train(args: Args) -> Path:
 
         t0 = time.perf_counter()
         with torch.no_grad():
-            next_points, next_mask = explorer_batch(obs, args.max_points, width=args.max_points, recency=args.recency)
+            next_points, next_mask = explorer_batch(obs, args.max_points, width=args.max_points,
+                                                    recency=args.recency, counters=args.counters)
             next_value = explorer(next_points, next_mask)[1]
         advantages, returns = gae(rewards, values, dones, next_value, next_done, args.gamma, args.gae_lambda)
         flat = lambda x: x.reshape(batch_size, *x.shape[2:])
