@@ -67,6 +67,14 @@ METHODS = {m.name: m for m in [
 ]}
 
 
+def _shown(path: Path) -> str:
+    """A checkpoint's path as results record it: relative to the project for a shipped one (no machine paths)."""
+    try:
+        return str(Path(path).resolve().relative_to(CHECKPOINT_DIR.parent.parent))
+    except ValueError:
+        return str(path)
+
+
 def checkpoint_path(method: str, noise: str, checkpoint_dir: str | Path | None = None) -> Path | None:
     weights = METHODS[method].weights
     return None if weights is None else Path(checkpoint_dir or CHECKPOINT_DIR) / f"{weights}_{noise}.pt"
@@ -177,6 +185,6 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
     finally:
         envs.close()
     summary = summarise(results)
-    summary.update(method=method, checkpoint=None if path is None else str(path), noise=noise, seed=seed,
+    summary.update(method=method, checkpoint=None if path is None else _shown(path), noise=noise, seed=seed,
                    num_envs=num_envs, threshold=threshold, greedy=greedy, **{k: float(v) for k, v in noise_kwargs.items()})
     return summary

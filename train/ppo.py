@@ -528,7 +528,7 @@ def train(args: Args) -> Path:
             row = dict(phase="dagger", iteration=round_, global_step=global_step, wall_time=round(elapsed, 1),
                        steps_per_s=round(args.dagger_steps * args.num_envs / (time.perf_counter() - start), 1),
                        episodes=len(episodes), **episode_stats(episodes), disc_accuracy=disc_accuracy,
-                       disc_loss=disc_loss, policy_loss=float(bc_loss.detach()), value_loss=float(value_loss))
+                       disc_loss=disc_loss, policy_loss=float(bc_loss.detach()), value_loss=float(value_loss.detach()))
             log_row(row)
             print(f"DAgger round {round_}/{args.dagger_iterations}: {len(episodes)} episodes, success "
                   f"{row['success_rate']:.2f}, length {row['episode_length']:.0f}, imitation loss "
