@@ -304,6 +304,19 @@ class InfoGainExplorer:
 EXPLORERS["info-gain"] = InfoGainExplorer
 
 
+SIDE_NORMAL_Z = 0.7  # the contour expert's split: a reading whose normal has |z| below this is on a side,
+# one with z at or above it on top
+
+
+def contour_counts(readings: np.ndarray) -> tuple[int, int]:
+    """(side readings, run of top readings at the end) among `readings` (N, 6, oldest first), as the contour
+    expert counts them (``models.explorer_counters`` hands the same counts to the explorer network)."""
+    normal_z = np.asarray(readings, dtype=np.float64)[:, 5]
+    on_top = normal_z[::-1] >= SIDE_NORMAL_Z
+    tops = len(on_top) if on_top.all() else int(np.argmin(on_top))
+    return int((np.abs(normal_z) < SIDE_NORMAL_Z).sum()), tops
+
+
 class ContourExplorer:
     """Edge-following as a function of the observation alone (no memory), so a network that reads the same
     observation, with each reading's recency (``models.Explorer(recency=True)``), can imitate it exactly and
@@ -350,13 +363,13 @@ class ContourExplorer:
         readings = np.asarray(obs["readings"], dtype=float)[:count]
         reading, tip = readings[-1], np.asarray(obs["tip_pos"], dtype=float)
         age = int(obs["steps"]) - int(np.asarray(obs["reading_steps"])[count - 1])
-        if reading[5] >= 0.7:
-            return self._off_the_top(readings, reading, tip, age)
+        sides, tops = contour_counts(readings)
+        if reading[5] >= SIDE_NORMAL_Z:
+            return self._off_the_top(readings, reading, tip, age, tops)
         normal = reading[3:5] / max(float(np.linalg.norm(reading[3:5])), 1e-9)
         normal = np.array([normal[0], normal[1], 0.0]) if np.linalg.norm(reading[3:5]) > 1e-6 else np.array([1.0, 0, 0])
         if age == 0:
             return _horizontal_action(normal)  # back off
-        sides = int((np.abs(readings[:, 5]) < 0.7).sum())
         down_steps = int(round(self.drop / 0.01)) if sides % self.readings_per_level == 0 else 0
         if down_steps:  # this level is done: down instead of along the tangent
             if age <= down_steps:
@@ -370,12 +383,7 @@ class ContourExplorer:
             return self._back_to_the_object(readings, tip, presses - self.lost_after)
         return _horizontal_action(_turn(-normal, presses // 2))
 
-    def _off_the_top(self, readings, reading, tip, age) -> int:
-        tops = 0
-        for row in readings[::-1]:
-            if row[5] < 0.7:
-                break
-            tops += 1
+    def _off_the_top(self, readings, reading, tip, age, tops) -> int:
         slide = _turn(np.array([1.0, 0.0, 0.0]), (tops - 1) // 3)
         if age == 0:
             return UP

@@ -12,9 +12,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 import torch
 from torch import nn
+
+from tandem3d_ms.explorers import contour_counts
 
 NUM_OBJECTS = 10
 
@@ -151,7 +152,6 @@ RECENCY_STEPS = 8.0  # a reading's recency is exp(-age / RECENCY_STEPS), age in 
 
 COUNTER_AGES = 20  # steps since the newest reading, one-hot up to this many (the last slot: this many or more)
 COUNTER_FEATURES = COUNTER_AGES + 4 + 8 + 4
-SIDE_NORMAL_Z = 0.7  # a reading whose normal has |z| below this is on a side; one with z at or above it, on top
 
 
 def explorer_counters(readings: np.ndarray, newest_age: int | None) -> np.ndarray:
@@ -166,10 +166,8 @@ def explorer_counters(readings: np.ndarray, newest_age: int | None) -> np.ndarra
     age = int(newest_age)
     out[min(age, COUNTER_AGES - 1)] = 1.0
     out[COUNTER_AGES + age % 4] = 1.0
-    normal_z = np.asarray(readings, dtype=np.float64)[:, 5]
-    out[COUNTER_AGES + 4 + int((np.abs(normal_z) < SIDE_NORMAL_Z).sum()) % 8] = 1.0
-    on_top = normal_z[::-1] >= SIDE_NORMAL_Z
-    tops = len(on_top) if on_top.all() else int(np.argmin(on_top))
+    sides, tops = contour_counts(readings)
+    out[COUNTER_AGES + 4 + sides % 8] = 1.0
     if tops:
         out[COUNTER_AGES + 12 + ((tops - 1) // 3) % 4] = 1.0
     return out
