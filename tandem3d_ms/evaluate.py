@@ -1,8 +1,8 @@
 """Evaluate an explorer + discriminator checkpoint: the paper's Table I row, per-object accuracy, confusion.
 
-Episodes run in worker processes (one per core by default); env i is reset with seed ``seed + i`` and
-later episodes take their seeds from the env's own seeded generator, so a (seed, num_envs) pair always
-gives the same episodes.
+Episodes run in worker processes (one per core by default); episode i is reset with seed ``seed + i``
+and its explorer's randomness is seeded with it too, so a seed gives the same episodes with any number of
+workers.
 """
 from __future__ import annotations
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch, make_recognition_envs
+from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
 
@@ -80,67 +80,126 @@ def checkpoint_path(method: str, noise: str, checkpoint_dir: str | Path | None =
     return None if weights is None else Path(checkpoint_dir or CHECKPOINT_DIR) / f"{weights}_{noise}.pt"
 
 
-class NetworkPolicy:
-    """A checkpoint's explorer over a batch of envs (moves sampled from its policy, or its argmax)."""
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """What a worker process needs to run one method's recognition episodes (small and picklable)."""
 
-    def __init__(self, explorer, max_points: int, seed: int = 0, greedy: bool = False):
-        self.explorer, self.max_points, self.greedy = explorer.eval(), max_points, greedy
-        self.generator = torch.Generator().manual_seed(seed)
-
-    def act(self, obs: dict) -> np.ndarray:
-        points, mask = explorer_batch(obs, self.max_points, recency=self.explorer.recency,
-                                      counters=self.explorer.counters)
-        with torch.no_grad():
-            logits, _ = self.explorer(points, mask)
-        if self.greedy:
-            return logits.argmax(-1).numpy()
-        return torch.multinomial(logits.softmax(-1), 1, generator=self.generator)[:, 0].numpy()
-
-    def episode_done(self, index: int) -> None:
-        pass
+    method: str
+    checkpoint: str | None
+    threshold: float
+    max_points: int
+    greedy: bool
+    env_kwargs: tuple[tuple[str, object], ...]
 
 
-class ScriptedPolicy:
-    """One scripted explorer per env (they keep per-episode state), reset when its episode ends."""
+class EpisodeRunner:
+    """One worker's recognition env and method.  It runs whole episodes, each from its own seed: the env is
+    reset with it and the explorer's randomness is seeded with it, so an episode depends on its seed alone
+    and not on which worker runs it or how many there are.  Running whole episodes in the worker, rather
+    than stepping envs from the main process, keeps the observation dicts out of inter-process pipes,
+    which cost more than the simulation itself."""
 
-    def __init__(self, name: str, num_envs: int, seed: int = 0, **kwargs):
+    def __init__(self, spec: EpisodeSpec):
+        import gymnasium as gym
+        from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+        import tandem3d_ms  # noqa: F401  (registers the env in this process)
+        from tandem3d_ms.checkpoint import load_checkpoint
+        from tandem3d_ms.evaluate import discriminator_of, load_agent
+        from tandem3d_ms.recognition import AllInOneWrapper, RecognitionWrapper
+
+        torch.set_num_threads(1)  # one core per worker process
+        method = METHODS[spec.method]
+        self.spec, self.network, discriminator = spec, None, None
+        if spec.checkpoint is not None:
+            if method.explorer == "network":
+                self.network, discriminator, _ = load_agent(spec.checkpoint, all_in_one=method.discriminator == "none")
+            else:
+                discriminator = discriminator_of(load_checkpoint(spec.checkpoint), spec.checkpoint)
+        env = CPUGymWrapper(gym.make("TactileRecognize-v0", **dict(spec.env_kwargs)))
+        if method.discriminator == "network":
+            self.env = RecognitionWrapper(env, discriminator, spec.threshold, spec.max_points)
+        elif method.discriminator == "icp":
+            from tandem3d_ms.icp import ICPRecognitionWrapper
+
+            self.env = ICPRecognitionWrapper(env, spec.threshold, spec.max_points)
+        else:
+            self.env = AllInOneWrapper(env)
+        self.discriminator = discriminator
+
+    def explorer(self, seed: int):
+        """The method's explorer for one episode: observation (unbatched) -> action."""
         from tandem3d_ms.explorers import EXPLORERS
 
-        if name not in EXPLORERS:
-            raise ValueError(f"explorer={name!r}; expected one of {sorted(EXPLORERS)}")
-        self.explorers = [EXPLORERS[name](seed=seed * 1000 + i, **kwargs) for i in range(num_envs)]
+        if self.network is None:
+            name = METHODS[self.spec.method].explorer
+            kwargs = dict(discriminator=self.discriminator, max_points=self.spec.max_points) if name == "info-gain" else {}
+            return EXPLORERS[name](seed=seed, **kwargs).act
+        generator = torch.Generator().manual_seed(seed)
 
-    def act(self, obs: dict) -> np.ndarray:
-        return np.array([e.act({k: v[i] for k, v in obs.items()}) for i, e in enumerate(self.explorers)])
+        def act(obs: dict) -> int:
+            points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, self.spec.max_points,
+                                          recency=self.network.recency, counters=self.network.counters)
+            with torch.no_grad():
+                logits, _ = self.network(points, mask)
+            if self.spec.greedy:
+                return int(logits[0].argmax())
+            return int(torch.multinomial(logits[0].softmax(-1), 1, generator=generator))
 
-    def episode_done(self, index: int) -> None:
-        self.explorers[index].reset()
+        return act
+
+    def run(self, seed: int) -> dict:
+        """One episode: object_id, prediction, success, terminated (by the method's own decision), actions,
+        points."""
+        obs, _ = self.env.reset(seed=seed)
+        act = self.explorer(seed)
+        while True:
+            obs, _, terminated, truncated, info = self.env.step(act(obs))
+            if terminated or truncated:
+                return dict(seed=seed, object_id=int(info["object_id"]), prediction=int(info["prediction"]),
+                            success=bool(info["success"]), terminated=bool(terminated),
+                            actions=int(info["count_steps"]), points=int(info["num_readings"]))
 
 
-def run_episodes(envs, policy, episodes: int, seed: int, progress: bool = True) -> list[dict]:
-    """Run `episodes` recognition episodes over a vector env (env i first reset with seed + i); one dict per
-    episode: object_id, prediction, success, terminated (by the method's own decision), actions, points."""
-    obs, _ = envs.reset(seed=[seed + i for i in range(envs.num_envs)])
-    results: list[dict] = []
+_RUNNER: EpisodeRunner | None = None  # the worker process's runner, built by its first episode
+
+
+def _run_episode(spec: EpisodeSpec, seed: int) -> dict:
+    # Built here rather than in a pool initializer, so that an error (a missing asset, a bad checkpoint)
+    # comes back as this episode's exception instead of a worker that dies and is restarted forever.
+    global _RUNNER
+    if _RUNNER is None or _RUNNER.spec != spec:
+        _RUNNER = EpisodeRunner(spec)
+    return _RUNNER.run(seed)
+
+
+def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, progress: bool = True) -> list[dict]:
+    """Episodes with seeds seed, seed + 1, ..., seed + episodes - 1, in `num_workers` worker processes; one
+    dict per episode (``EpisodeRunner.run``), in seed order."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, unit="episode", dynamic_ncols=True)
-    while len(results) < episodes:
-        obs, _, terminated, truncated, info = envs.step(policy.act(obs))
-        for i in np.flatnonzero(np.logical_or(terminated, truncated)):
-            final = info["final_info"]
-            results.append(dict(object_id=int(final["object_id"][i]), prediction=int(final["prediction"][i]),
-                                success=bool(final["success"][i]), terminated=bool(terminated[i]),
-                                actions=int(final["count_steps"][i]), points=int(final["num_readings"][i])))
-            policy.episode_done(i)
+    results = []
+    # forkserver: SAPIEN and torch are not fork-safe once loaded; the workers are not daemons, so CoACD
+    # (which starts processes) can run in them when an object's decomposition is not cached yet.
+    pool = ProcessPoolExecutor(num_workers, mp_context=get_context("forkserver"))
+    try:
+        futures = [pool.submit(_run_episode, spec, seed + i) for i in range(episodes)]
+        for future in as_completed(futures):
+            results.append(future.result())
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.3f}")
-    if bar is not None:
-        bar.close()
-    return results[:episodes]
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        if bar is not None:
+            bar.close()
+    return sorted(results, key=lambda r: r["seed"])
 
 
 def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
@@ -148,7 +207,9 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
                     checkpoint_dir: str | Path | None = None, threshold: float | None = None,
                     object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool = False,
                     progress: bool = True, **noise_kwargs) -> dict:
-    """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method)."""
+    """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method), over
+    the episodes with seeds seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per
+    core; the numbers do not depend on it)."""
     from tandem3d_ms.checkpoint import load_checkpoint
     from tandem3d_ms.evaluate import discriminator_of, load_agent, summarise
 
@@ -157,33 +218,23 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
     spec = METHODS[method]
     num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
     path = Path(checkpoint) if checkpoint is not None else checkpoint_path(method, noise, checkpoint_dir)
-    explorer = discriminator = None
-    data, max_points = {}, MAX_POINTS
+    data = {}
     if path is not None:
         if not path.is_file():
             raise FileNotFoundError(f"{method} under {noise} noise needs {path}; train it as docs/results.md "
                                     "describes, or pass --checkpoint-dir")
+        # Loaded here too, so that a bad checkpoint is refused before any worker starts.
         if spec.explorer == "network":
-            explorer, discriminator, data = load_agent(path, all_in_one=spec.discriminator == "none")
+            _, _, data = load_agent(path, all_in_one=spec.discriminator == "none")
         else:  # a scripted explorer: the checkpoint's discriminator only
             data = load_checkpoint(path, require=("discriminator",))
-            discriminator = discriminator_of(data, path)
-        max_points = int(data.get("max_points", MAX_POINTS))
+            discriminator_of(data, path)
+    max_points = int(data.get("max_points", MAX_POINTS))
     threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
     env_kwargs = dict(noise=noise, object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
-    envs = make_recognition_envs(num_envs, threshold, max_points, recogniser=spec.discriminator, **env_kwargs)
-    if spec.discriminator == "network":
-        envs.call("set_discriminator_state", discriminator.state_dict())
-    if spec.explorer == "network":
-        policy = NetworkPolicy(explorer, max_points, seed=seed, greedy=greedy)
-    elif spec.explorer == "info-gain":
-        policy = ScriptedPolicy("info-gain", num_envs, seed, discriminator=discriminator.eval(), max_points=max_points)
-    else:
-        policy = ScriptedPolicy(spec.explorer, num_envs, seed)
-    try:
-        results = run_episodes(envs, policy, episodes, seed, progress)
-    finally:
-        envs.close()
+    episode_spec = EpisodeSpec(method, None if path is None else str(path), threshold, max_points, greedy,
+                               tuple(sorted(env_kwargs.items())))
+    results = run_episodes(episode_spec, episodes, seed, num_envs, progress)
     summary = summarise(results)
     summary.update(method=method, checkpoint=None if path is None else _shown(path), noise=noise, seed=seed,
                    num_envs=num_envs, threshold=threshold, greedy=greedy, **{k: float(v) for k, v in noise_kwargs.items()})

@@ -86,3 +86,19 @@ def test_a_missing_checkpoint_names_the_file(tmp_path):
         evaluate_method("not-go-back", "low", episodes=1, checkpoint_dir=tmp_path)
     with pytest.raises(ValueError, match="method='greedy'"):
         evaluate_method("greedy", "low", episodes=1)
+
+
+@requires_objects
+def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path):
+    """Episodes run whole in worker processes; the same seeds give the same episodes with one worker or
+    two, and other seeds give other episodes."""
+    from tandem3d_ms.methods import EpisodeSpec, run_episodes
+
+    _tiny_checkpoints(tmp_path)
+    spec = EpisodeSpec("tandem3d", str(tmp_path / "tandem3d_low.pt"), 0.98, 16, False,
+                       (("max_episode_steps", 30), ("noise", "low")))
+    one = run_episodes(spec, 4, seed=5, num_workers=1, progress=False)
+    two = run_episodes(spec, 4, seed=5, num_workers=2, progress=False)
+    assert one == two and [e["seed"] for e in one] == [5, 6, 7, 8]
+    other = run_episodes(spec, 4, seed=50, num_workers=2, progress=False)
+    assert [(e["object_id"], e["points"]) for e in other] != [(e["object_id"], e["points"]) for e in one]
