@@ -2,7 +2,9 @@
 
 Each object is 1,000 evenly spaced surface points (trimesh).  A cloud of readings is registered to every
 object with trimesh's ICP from 36 initial yaws in [0, 360) (each starting with the centroids aligned); an
-object's error is the smallest root-mean-square distance (metres) after ICP over the yaws.  Objects whose error is below a threshold
+object's error is the smallest root-mean-square distance (metres) after ICP over the yaws (ICP runs
+until its mean squared error improves by less than `tolerance`, in square metres, or for
+`max_iterations`).  Objects whose error is below a threshold
 match, the threshold decaying linearly with the episode's steps (5e-3, minus 5e-5 per step); the
 probability is spread equally over the matches (uniform when none matches).
 """
@@ -28,12 +30,15 @@ def even_surface_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np.
 
 class ICPDiscriminator:
     def __init__(self, meshes: list[trimesh.Trimesh], points: int = 1000, yaws: int = 36, seed: int = 0,
-                 threshold: float = 5e-3, decay: float = 5e-5, max_iterations: int = 20):
+                 threshold: float = 5e-3, decay: float = 5e-5, max_iterations: int = 20, tolerance: float = 1e-10):
         self.clouds = []
         for mesh in meshes:
             self.clouds.append(even_surface_points(mesh, points, seed))
         self.yaws = np.linspace(0.0, 2 * np.pi, yaws, endpoint=False)
         self.threshold, self.decay, self.max_iterations = threshold, decay, max_iterations
+        # trimesh's default stopping tolerance (1e-5) is for unit-sized clouds: in square metres it is
+        # (3 mm)^2, which stops ICP after a step or two on these objects.
+        self.tolerance = tolerance
         self.num_objects = len(self.clouds)
 
     def errors(self, positions: np.ndarray) -> np.ndarray:
@@ -52,11 +57,13 @@ class ICPDiscriminator:
                 initial[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
                 initial[:3, 3] = target_centre - initial[:3, :3] @ centre
                 _, _, cost = trimesh.registration.icp(positions, cloud, initial=initial,
+                                                      threshold=self.tolerance,
                                                       max_iterations=self.max_iterations, scale=False,
                                                       reflection=False)
-                # trimesh's cost is the mean squared coordinate error; the error is the root-mean-square
-                # distance to the nearest object point, in metres, which the threshold is read in.
-                errors[k] = min(errors[k], float(np.sqrt(3.0 * cost)))
+                # trimesh's cost is the mean squared distance to the matched object points (procrustes'
+                # weighted sum of squared distances, the weights summing to 1), so its root is the
+                # root-mean-square distance in metres, which the threshold is read in.
+                errors[k] = min(errors[k], float(np.sqrt(cost)))
         return errors
 
     def probabilities(self, positions: np.ndarray, step: int) -> np.ndarray:

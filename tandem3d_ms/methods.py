@@ -19,6 +19,7 @@ needs none).
 """
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -173,43 +174,93 @@ def _run_episode(spec: EpisodeSpec, seed: int) -> dict:
     return _RUNNER.run(seed)
 
 
-def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, progress: bool = True) -> list[dict]:
-    """Episodes with seeds seed, seed + 1, ..., seed + episodes - 1, in `num_workers` worker processes; one
-    dict per episode (``EpisodeRunner.run``), in seed order."""
+def _journal_key(spec: EpisodeSpec) -> str:
+    """What a journal's episodes were run with: the spec, and the checkpoint's content (a file retrained
+    under the same name must not pass its old episodes off as new ones)."""
+    import hashlib
+
+    digest = None if spec.checkpoint is None else hashlib.sha256(Path(spec.checkpoint).read_bytes()).hexdigest()[:16]
+    return repr((spec, digest))
+
+
+def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float]:
+    """The finished episodes of `journal` run with `key` (by seed) and the wall time their runs took; a
+    line cut short by a crash, or run with another key, is ignored."""
+    done, walls = {}, {}
+    if journal.is_file():
+        for line in journal.read_text().splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if entry.get("key") == key:
+                done[entry["episode"]["seed"]] = entry["episode"]
+                walls[entry["run"]] = max(walls.get(entry["run"], 0.0), entry["elapsed_s"])
+    return done, sum(walls.values())
+
+
+def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, progress: bool = True,
+                 journal: str | Path | None = None) -> tuple[list[dict], float]:
+    """Episodes with seeds seed, seed + 1, ..., seed + episodes - 1, in `num_workers` worker processes: one
+    dict per episode (``EpisodeRunner.run``), in seed order, and the wall time in seconds.
+
+    With a `journal` (a JSON-lines file) every finished episode is appended to it as it comes, and a run
+    interrupted at any point (kill -9 included) continues from there: episodes already in the journal
+    are not run again, and the wall time adds up over the runs."""
+    import time
+    import uuid
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context
 
+    start = time.perf_counter()
+    seeds = range(seed, seed + episodes)
+    done, earlier_wall = {}, 0.0
+    if journal is not None:
+        journal, key, run = Path(journal), _journal_key(spec), uuid.uuid4().hex
+        journal.parent.mkdir(parents=True, exist_ok=True)
+        done, earlier_wall = _read_journal(journal, key)
+        if journal.is_file() and not journal.read_bytes().endswith(b"\n"):
+            with journal.open("a") as f:  # end a line cut short, so the next episode's starts afresh
+                f.write("\n")
+    results = [done[s] for s in seeds if s in done]
+    todo = [s for s in seeds if s not in done]
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=episodes, unit="episode", dynamic_ncols=True)
-    results = []
+        bar = tqdm(total=episodes, initial=len(results), unit="episode", dynamic_ncols=True)
     # forkserver: SAPIEN and torch are not fork-safe once loaded; the workers are not daemons, so CoACD
     # (which starts processes) can run in them when an object's decomposition is not cached yet.
-    pool = ProcessPoolExecutor(num_workers, mp_context=get_context("forkserver"))
+    pool = ProcessPoolExecutor(max(1, min(num_workers, len(todo))), mp_context=get_context("forkserver")) if todo else None
     try:
-        futures = [pool.submit(_run_episode, spec, seed + i) for i in range(episodes)]
+        futures = [pool.submit(_run_episode, spec, s) for s in todo]
         for future in as_completed(futures):
-            results.append(future.result())
+            episode = future.result()
+            results.append(episode)
+            if journal is not None:
+                with journal.open("a") as f:  # one line per episode: a crash cuts at most the last one
+                    f.write(json.dumps(dict(key=key, run=run, elapsed_s=time.perf_counter() - start,
+                                            episode=episode)) + "\n")
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.3f}")
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
         if bar is not None:
             bar.close()
-    return sorted(results, key=lambda r: r["seed"])
+    return sorted(results, key=lambda r: r["seed"]), earlier_wall + time.perf_counter() - start
 
 
 def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
                     num_envs: int | None = None, checkpoint: str | Path | None = None,
                     checkpoint_dir: str | Path | None = None, threshold: float | None = None,
                     object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool = False,
-                    progress: bool = True, **noise_kwargs) -> dict:
+                    progress: bool = True, journal: str | Path | None = None, **noise_kwargs) -> dict:
     """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method), over
     the episodes with seeds seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per
-    core; the numbers do not depend on it)."""
+    core; the numbers do not depend on it).  With a `journal` an interrupted evaluation continues where it
+    stopped (``run_episodes``)."""
     from tandem3d_ms.checkpoint import load_checkpoint
     from tandem3d_ms.evaluate import discriminator_of, load_agent, summarise
 
@@ -234,8 +285,9 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
     env_kwargs = dict(noise=noise, object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
     episode_spec = EpisodeSpec(method, None if path is None else str(path), threshold, max_points, greedy,
                                tuple(sorted(env_kwargs.items())))
-    results = run_episodes(episode_spec, episodes, seed, num_envs, progress)
+    results, wall = run_episodes(episode_spec, episodes, seed, num_envs, progress, journal)
     summary = summarise(results)
+    summary["wall_s"] = round(wall, 1)
     summary.update(method=method, checkpoint=None if path is None else _shown(path), noise=noise, seed=seed,
                    num_envs=num_envs, threshold=threshold, greedy=greedy, **{k: float(v) for k, v in noise_kwargs.items()})
     return summary

@@ -2,14 +2,13 @@
 (Fig. 4: TANDEM3D and Edge-follower, trained under low noise, tested under more).
 
 Both are resumable: every cell (method, noise condition) is written to its own JSON as soon as it is done
-and kept by later runs asked for the same episodes and seed, so an interrupted run loses only the cell it
-was in.
+and kept by later runs asked for the same episodes and seed, and a cell's episodes are journalled as they
+finish, so an interrupted run (kill -9 included) loses at most the episodes that were running.
 """
 from __future__ import annotations
 
 import io
 import json
-import time
 from pathlib import Path
 
 from tandem3d_ms.methods import METHODS, evaluate_method
@@ -43,10 +42,10 @@ def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, **kw
     if cell is not None:
         print(f"{method:14s} {noise:5s} kept ({path})")
         return cell
-    start = time.perf_counter()
-    summary = evaluate_method(method, noise, episodes, seed, **kwargs)
-    summary["wall_s"] = round(time.perf_counter() - start, 1)
+    journal = path.with_suffix(".episodes.jsonl")  # the cell's finished episodes, while it runs
+    summary = evaluate_method(method, noise, episodes, seed, journal=journal, **kwargs)
     _write_atomically(path, json.dumps(summary, indent=2))
+    journal.unlink()
     print(f"{method:14s} {noise:5s} success {summary['success_rate']:.3f}, #actions {summary['actions_mean']:.1f}, "
           f"#points {summary['points_mean']:.2f} ({episodes} episodes, {summary['wall_s']:.0f} s)")
     return summary

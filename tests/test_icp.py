@@ -29,3 +29,16 @@ def test_icp_ranks_the_true_object_first_on_its_own_surface_at_a_random_yaw():
         probs = icp.match_probabilities(errors, step)
         assert probs[label] == 1.0 and np.isclose(probs.sum(), 1.0), np.round(errors, 4)
     assert np.allclose(icp.probabilities(np.zeros((0, 3)), step=0), 0.1)
+
+
+def test_icp_error_is_the_root_mean_square_distance_in_metres():
+    """Readings 1 mm outside two opposite faces of a cube: no rigid move brings both sides closer, so the
+    error is 1 mm (the threshold of 5 mm is read in the same unit)."""
+    icp = ICPDiscriminator([trimesh.creation.box(extents=(0.1, 0.1, 0.1))], yaws=4)
+    # The object as a symmetric 1 cm grid over the cube's faces, so the readings' centroid is the cube's.
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.05, 0.05, 11)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    icp.clouds = [grid[np.isclose(np.abs(grid), 0.05).any(1)]]
+    faces = icp.clouds[0][np.isclose(np.abs(icp.clouds[0][:, 0]), 0.05)]
+    readings = faces + np.sign(faces[:, :1]) * [1e-3, 0, 0]
+    assert np.isclose(icp.errors(readings)[0], 1e-3, rtol=0.01), icp.errors(readings)
+    assert icp.errors(faces)[0] < 1e-6  # on the object's own points: no error

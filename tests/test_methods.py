@@ -97,8 +97,22 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path):
     _tiny_checkpoints(tmp_path)
     spec = EpisodeSpec("tandem3d", str(tmp_path / "tandem3d_low.pt"), 0.98, 16, False,
                        (("max_episode_steps", 30), ("noise", "low")))
-    one = run_episodes(spec, 4, seed=5, num_workers=1, progress=False)
-    two = run_episodes(spec, 4, seed=5, num_workers=2, progress=False)
+    one, _ = run_episodes(spec, 4, seed=5, num_workers=1, progress=False)
+    two, _ = run_episodes(spec, 4, seed=5, num_workers=2, progress=False)
     assert one == two and [e["seed"] for e in one] == [5, 6, 7, 8]
-    other = run_episodes(spec, 4, seed=50, num_workers=2, progress=False)
+    other, _ = run_episodes(spec, 4, seed=50, num_workers=2, progress=False)
     assert [(e["object_id"], e["points"]) for e in other] != [(e["object_id"], e["points"]) for e in one]
+
+    # A journalled run cut short (its last line half written) continues with the missing episodes only.
+    journal = tmp_path / "cell.episodes.jsonl"
+    run_episodes(spec, 2, seed=5, num_workers=2, progress=False, journal=journal)
+    lines = journal.read_text().splitlines()
+    journal.write_text(lines[0] + "\n" + lines[1][:40])
+    resumed, wall = run_episodes(spec, 4, seed=5, num_workers=2, progress=False, journal=journal)
+    assert resumed == one and wall > 0
+    entries = [json.loads(line) for line in journal.read_text().splitlines()[2:]]
+    assert sorted(e["episode"]["seed"] for e in entries) == [6, 7, 8]  # seed 5 was kept, not run again
+    # Episodes of another spec (here another threshold) are not taken for this one's.
+    other_spec = EpisodeSpec(**{**spec.__dict__, "threshold": 0.5})
+    rerun, _ = run_episodes(other_spec, 1, seed=5, num_workers=1, progress=False, journal=journal)
+    assert len(journal.read_text().splitlines()) == 6
