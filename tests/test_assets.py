@@ -58,7 +58,6 @@ def test_maniskill_layout_is_recentred_into_the_canonical_frame(maniskill_layout
         assert np.linalg.norm(residual[0]) < 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: on some poses at the sugar box top PhysX triangle-mesh contacts under-report a penetration, and one reading of these seeds lands 4.8 mm inside the mesh (bar: 2 mm)")
 def test_maniskill_layout_env_gives_readings_on_the_surface(maniskill_layout, monkeypatch):
     monkeypatch.delenv(OBJECT_DIR_ENV)
     monkeypatch.setenv("MS_ASSET_DIR", str(maniskill_layout))

@@ -104,7 +104,6 @@ def test_move_out_of_the_workspace_is_refused(env):
     assert int(info["count_out_of_bounds"]) == 1
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: on some poses at the sugar box top PhysX triangle-mesh contacts under-report a penetration, and one reading of these seeds lands 4.8 mm inside the mesh (bar: 2 mm)")
 def test_readings_lie_on_the_object_surface_with_its_normal(env):
     """Noise-free readings: within 2 mm of the mesh, normal along the mesh's local outward normal."""
     distances, face_angles, gradient_angles, count = [], [], [], 0
@@ -155,6 +154,39 @@ def test_finger_never_penetrates(env):
             assert lowest > base.table_shift  # above the table
             checked += 1
     assert checked == 600
+
+
+def test_the_tip_separation_physx_reports_is_its_distance_to_the_mesh(env):
+    """Over the sugar box top, with the tip pointing down from the surface to 4 mm above it, the least
+    separation PhysX reports is the hemisphere's distance to the mesh, and 1 mm inside it is a touch.  PhysX's capsule alone missed
+    the triangles under its cap at some of these points (5 mm apart reported with the tip 0.04 mm in,
+    which let the finger through the lid); the finger's extra sphere shape is what makes it exact."""
+    _, info = env.reset(seed=3, options={"object_name": "004_sugar_box"})
+    base = env.unwrapped
+    mesh = placed_mesh(env, info)
+    pose = info["object_pose"]
+    to_world = Rotation.from_quat(pose[[4, 5, 6, 3]])
+    # A grid over the top, and the point where the finger went through (object frame).
+    xy = [(-0.0136, -0.0013)] + [(x, y) for x in np.linspace(-0.03, 0.03, 7) for y in np.linspace(-0.012, 0.012, 3)]
+    errors, flat = [], 0
+    for x, y in xy:
+        top = to_world.apply([x, y, 0.2]) + pose[:3]
+        hits, _, faces = mesh.ray.intersects_location([top], [[0, 0, -1.0]])
+        highest = np.argmax(hits[:, 2])
+        if mesh.face_normals[faces[highest], 2] < 0.98:
+            continue  # a crease of the scan: "above the surface" is not along the vertical there
+        flat += 1
+        for height in (-1e-3, 0.0, 0.5e-3, 2e-3, 4e-3):
+            apex = hits[highest] + [0, 0, height]
+            separation, _ = base._query(apex, np.eye(3))
+            if height < 0:  # a sub-step into the lid: PhysX's depth is rough there, but it is a touch
+                assert separation <= TOUCH_SEPARATION, (x, y, separation)
+                continue
+            centre = apex + [0, 0, FINGER.radius]
+            expected = trimesh.proximity.closest_point(mesh, centre[None])[1][0] - FINGER.radius
+            errors.append(abs(separation - expected))
+    assert flat > 15
+    assert max(errors) < 3e-4, f"PhysX's separation is off by up to {max(errors) * 1000:.2f} mm"
 
 
 def test_placement_covers_the_workspace_centre(env):

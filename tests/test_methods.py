@@ -107,11 +107,12 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path):
     journal = tmp_path / "cell.episodes.jsonl"
     run_episodes(spec, 2, seed=5, num_workers=2, progress=False, journal=journal)
     lines = journal.read_text().splitlines()
+    kept = json.loads(lines[0])["episode"]["seed"]  # episodes finish in any order
     journal.write_text(lines[0] + "\n" + lines[1][:40])
     resumed, wall = run_episodes(spec, 4, seed=5, num_workers=2, progress=False, journal=journal)
     assert resumed == one and wall > 0
     entries = [json.loads(line) for line in journal.read_text().splitlines()[2:]]
-    assert sorted(e["episode"]["seed"] for e in entries) == [6, 7, 8]  # seed 5 was kept, not run again
+    assert sorted(e["episode"]["seed"] for e in entries) == sorted({5, 6, 7, 8} - {kept})  # not run again
     # Episodes of another spec (here another threshold) are not taken for this one's.
     other_spec = EpisodeSpec(**{**spec.__dict__, "threshold": 0.5})
     rerun, _ = run_episodes(other_spec, 1, seed=5, num_workers=1, progress=False, journal=journal)

@@ -67,6 +67,10 @@
     <visual><origin xyz="0 0 0.0975"/><geometry><cylinder radius="0.0126" length="0.030"/></geometry><material name="mount"/></visual>
     <visual><origin xyz="0 0 0.1125"/><geometry><sphere radius="0.0126"/></geometry><material name="mount"/></visual>
     <collision><origin xyz="0 0 0.0625"/><geometry><capsule radius="0.0125" length="0.100"/></geometry></collision>
+    <!-- The tip's hemisphere again, as a sphere: PhysX's capsule-mesh contacts miss some triangles under the
+         capsule's cap (on the sugar box top it reported nothing until the tip was 3 mm deep), its sphere-mesh
+         contacts do not.  The sphere lies inside the capsule, so the finger's shape is unchanged. -->
+    <collision><origin xyz="0 0 0.0125"/><geometry><sphere radius="0.0125"/></geometry></collision>
     <inertial><mass value="0.1"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-5"/></inertial>
   </link>
 </robot>
