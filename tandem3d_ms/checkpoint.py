@@ -64,12 +64,17 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | Path
 
 
 WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "explorer_recency", "explorer_counters",
-               "num_actions", "iteration", "global_step", "elapsed", "args", "history")
+               "num_actions", "greedy", "iteration", "global_step", "elapsed", "args", "history")
 
 
-def export_weights(source: str | Path, target: str | Path, discriminator_only: bool = False) -> Path:
+def export_weights(source: str | Path, target: str | Path, discriminator_only: bool = False,
+                   greedy: bool | None = None) -> Path:
     """A shippable checkpoint: the networks and the run's record, without optimiser state or data buffers
-    (and without the explorer, with `discriminator_only`)."""
+    (and without the explorer, with `discriminator_only`).  `greedy` records how the explorer picks its
+    moves when evaluated: its most likely move (True) or one sampled from its policy (False, the default
+    of a checkpoint without the key); None keeps the source's."""
     data = load_checkpoint(source, require=("discriminator",) if discriminator_only else ("explorer",))
+    if greedy is not None:
+        data["greedy"] = bool(greedy)
     keys = [k for k in WEIGHT_KEYS if not (discriminator_only and k == "explorer")]
     return save_checkpoint(target, {k: data[k] for k in keys if k in data})

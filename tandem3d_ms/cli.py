@@ -138,8 +138,9 @@ class Eval:
     """override the preset's contact noise (probability per step)"""
     localization_mean: Optional[float] = None
     """override the preset's localisation noise (metres)"""
-    greedy: bool = False
-    """argmax actions instead of sampling the policy"""
+    greedy: Optional[bool] = None
+    """the explorer's most likely move (True) or one sampled from its policy (False); default: what the
+    checkpoint records (``tandem3d export --greedy``), else sampled"""
     max_episode_steps: int = 2000
     object_dir: Optional[str] = None
 
@@ -175,27 +176,25 @@ def run_eval(args: Eval) -> dict:
 
 def render(args: Render) -> list[Path]:
     import cv2
-    import gymnasium as gym
     import imageio.v3 as iio
-    import torch
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
-    import tandem3d_ms  # noqa: F401
-    from tandem3d_ms.evaluate import load_agent
-    from tandem3d_ms.recognition import RecognitionWrapper, explorer_batch
+    from tandem3d_ms.checkpoint import load_checkpoint
+    from tandem3d_ms.methods import EpisodeRunner, EpisodeSpec
     from tandem3d_ms.viz import save_readings_png
 
-    explorer, discriminator, data = load_agent(args.checkpoint)
-    max_points = int(data.get("max_points", 128))
-    env = RecognitionWrapper(CPUGymWrapper(gym.make("TactileRecognize-v0", noise=args.noise, render_mode="rgb_array",
-                                                    object_dir=args.object_dir)),
-                             discriminator, float(data.get("threshold", 0.98)), max_points)
-    base = env.unwrapped
-    generator = torch.Generator().manual_seed(args.seed)
+    data = load_checkpoint(args.checkpoint, require=("explorer", "discriminator"))
+    # The evaluation's episode runner, in this process: episode i is the one `tandem3d eval` runs with the
+    # same seed (the env and the explorer seeded with seed + i).
+    env_kwargs = dict(noise=args.noise, object_dir=args.object_dir, render_mode="rgb_array", max_episode_steps=2000)
+    runner = EpisodeRunner(EpisodeSpec("tandem3d", str(args.checkpoint), float(data.get("threshold", 0.98)),
+                                       int(data.get("max_points", 128)), bool(data.get("greedy", False)),
+                                       tuple(sorted(env_kwargs.items()))))
+    env, base = runner.env, runner.env.unwrapped
     args.out.mkdir(parents=True, exist_ok=True)
     written = []
     for episode in range(args.episodes):
         obs, info = env.reset(seed=args.seed + episode)
+        act = runner.explorer(args.seed + episode)
         frames = []
         for step in range(args.max_steps):
             frame = np.ascontiguousarray(env.render())
@@ -205,12 +204,7 @@ def render(args: Render) -> list[Path]:
                 cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (20, 20, 20), 2)
                 cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
             frames.append(frame)
-            points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, max_points,
-                                         recency=explorer.recency, counters=explorer.counters)
-            with torch.no_grad():
-                logits, _ = explorer(points, mask)
-            action = int(torch.multinomial(logits[0].softmax(-1), 1, generator=generator))
-            obs, _, terminated, truncated, info = env.step(action)
+            obs, _, terminated, truncated, info = env.step(act(obs))
             if terminated or truncated:
                 break
         frames.append(np.ascontiguousarray(env.render()))
@@ -238,12 +232,15 @@ class Export:
     """where to write the weights-only checkpoint"""
     discriminator_only: bool = False
     """drop the explorer (for the baselines whose explorer is scripted)"""
+    greedy: Optional[bool] = None
+    """record how evaluation picks the explorer's moves: its most likely move (True) or one sampled from its
+    policy (False); default: keep the source's"""
 
 
 def export(args: Export) -> Path:
     from tandem3d_ms.checkpoint import export_weights
 
-    path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only)
+    path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only, greedy=args.greedy)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     return path
 

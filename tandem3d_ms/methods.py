@@ -255,7 +255,7 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
 def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
                     num_envs: int | None = None, checkpoint: str | Path | None = None,
                     checkpoint_dir: str | Path | None = None, threshold: float | None = None,
-                    object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool = False,
+                    object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool | None = None,
                     progress: bool = True, journal: str | Path | None = None, **noise_kwargs) -> dict:
     """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method), over
     the episodes with seeds seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per
@@ -282,6 +282,8 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
             discriminator_of(data, path)
     max_points = int(data.get("max_points", MAX_POINTS))
     threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
+    if greedy is None:  # the checkpoint's own way of picking moves (sampled when it says none)
+        greedy = bool(data.get("greedy", False))
     env_kwargs = dict(noise=noise, object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
     episode_spec = EpisodeSpec(method, None if path is None else str(path), threshold, max_points, greedy,
                                tuple(sorted(env_kwargs.items())))

@@ -117,3 +117,21 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path):
     other_spec = EpisodeSpec(**{**spec.__dict__, "threshold": 0.5})
     rerun, _ = run_episodes(other_spec, 1, seed=5, num_workers=1, progress=False, journal=journal)
     assert len(journal.read_text().splitlines()) == 6
+
+
+@requires_objects
+def test_a_checkpoint_records_how_its_moves_are_picked_and_render_shows_eval_episodes(tmp_path):
+    """`tandem3d export --greedy` records argmax moves; eval then uses them unless told otherwise, and render
+    runs the evaluation's episodes (same seed, same moves) into an mp4 and a PNG."""
+    from tandem3d_ms.checkpoint import export_weights
+    from tandem3d_ms.cli import Render, render
+    from tandem3d_ms.methods import evaluate_method
+
+    _tiny_checkpoints(tmp_path)
+    greedy = export_weights(tmp_path / "tandem3d_low.pt", tmp_path / "greedy.pt", greedy=True)
+    kwargs = dict(episodes=2, seed=3, num_envs=1, max_episode_steps=20, progress=False)
+    assert evaluate_method("tandem3d", checkpoint=greedy, **kwargs)["greedy"] is True
+    assert evaluate_method("tandem3d", checkpoint=greedy, greedy=False, **kwargs)["greedy"] is False
+    assert evaluate_method("tandem3d", checkpoint=tmp_path / "tandem3d_low.pt", **kwargs)["greedy"] is False
+    written = render(Render(checkpoint=greedy, episodes=1, out=tmp_path / "render", seed=3, max_steps=6))
+    assert [p.suffix for p in written] == [".mp4", ".png"] and all(p.stat().st_size > 1000 for p in written)
