@@ -175,12 +175,13 @@ def _run_episode(spec: EpisodeSpec, seed: int) -> dict:
 
 
 def _journal_key(spec: EpisodeSpec) -> str:
-    """What a journal's episodes were run with: the spec, and the checkpoint's content (a file retrained
-    under the same name must not pass its old episodes off as new ones)."""
+    """What a journal's episodes were run with: the spec, with the checkpoint's content in place of its path
+    (a file retrained under the same name must not pass its old episodes off as new ones, and the same
+    file elsewhere is the same method)."""
     import hashlib
 
     digest = None if spec.checkpoint is None else hashlib.sha256(Path(spec.checkpoint).read_bytes()).hexdigest()[:16]
-    return repr((spec, digest))
+    return repr((spec.method, digest, spec.threshold, spec.max_points, spec.greedy, spec.env_kwargs))
 
 
 def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float]:
@@ -206,7 +207,8 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
 
     With a `journal` (a JSON-lines file) every finished episode is appended to it as it comes, and a run
     interrupted at any point (kill -9 included) continues from there: episodes already in the journal
-    are not run again, and the wall time adds up over the runs."""
+    are not run again, and the wall time adds up over the runs.  Since episode i depends on its seed
+    alone, a longer run with the same seed continues a shorter one's journal."""
     import time
     import uuid
     from concurrent.futures import ProcessPoolExecutor, as_completed

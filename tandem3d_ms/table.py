@@ -3,7 +3,8 @@
 
 Both are resumable: every cell (method, noise condition) is written to its own JSON as soon as it is done
 and kept by later runs asked for the same episodes and seed, and a cell's episodes are journalled as they
-finish, so an interrupted run (kill -9 included) loses at most the episodes that were running.
+finish (<cell>.episodes.jsonl), so an interrupted run (kill -9 included) loses at most the episodes that
+were running, and a run with more episodes extends a finished cell instead of starting again.
 """
 from __future__ import annotations
 
@@ -42,10 +43,11 @@ def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, **kw
     if cell is not None:
         print(f"{method:14s} {noise:5s} kept ({path})")
         return cell
-    journal = path.with_suffix(".episodes.jsonl")  # the cell's finished episodes, while it runs
+    # Every finished episode of the cell, kept: an interrupted cell continues from it, a longer one (same
+    # seed) extends it, and it records each episode's seed, object, prediction, #actions and #points.
+    journal = path.with_suffix(".episodes.jsonl")
     summary = evaluate_method(method, noise, episodes, seed, journal=journal, **kwargs)
     _write_atomically(path, json.dumps(summary, indent=2))
-    journal.unlink()
     print(f"{method:14s} {noise:5s} success {summary['success_rate']:.3f}, #actions {summary['actions_mean']:.1f}, "
           f"#points {summary['points_mean']:.2f} ({episodes} episodes, {summary['wall_s']:.0f} s)")
     return summary

@@ -65,6 +65,8 @@ def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tm
     markdown = (tmp_path / "results" / "table1.md").read_text()
     assert markdown.count("\n| ") == 2 * len(METHODS) + 1  # the header and one line per cell
     assert "| tandem3d | low | 2 |" in markdown and "45.7 ± 96.9" in markdown  # the paper's number beside ours
+    journal = tmp_path / "results" / "table1_cells" / "random-walk_low.episodes.jsonl"
+    assert [json.loads(line)["episode"]["seed"] for line in journal.read_text().splitlines()] in ([1, 2], [2, 1])
     capsys.readouterr()
     # A second run keeps every finished cell instead of evaluating it again.
     make_table(list(METHODS), ["low", "high"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
