@@ -181,7 +181,8 @@ def _journal_key(spec: EpisodeSpec) -> str:
     import hashlib
 
     digest = None if spec.checkpoint is None else hashlib.sha256(Path(spec.checkpoint).read_bytes()).hexdigest()[:16]
-    return repr((spec.method, digest, spec.threshold, spec.max_points, spec.greedy, spec.env_kwargs))
+    spec_text = repr((spec.method, digest, spec.threshold, spec.max_points, spec.greedy, spec.env_kwargs))
+    return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 
 
 def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float]:
