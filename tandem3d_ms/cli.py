@@ -179,16 +179,14 @@ def render(args: Render) -> list[Path]:
     import imageio.v3 as iio
 
     from tandem3d_ms.checkpoint import load_checkpoint
-    from tandem3d_ms.methods import EpisodeRunner, EpisodeSpec
+    from tandem3d_ms.methods import EpisodeRunner, episode_spec
     from tandem3d_ms.viz import save_readings_png
 
     data = load_checkpoint(args.checkpoint, require=("explorer", "discriminator"))
     # The evaluation's episode runner, in this process: episode i is the one `tandem3d eval` runs with the
     # same seed (the env and the explorer seeded with seed + i).
-    env_kwargs = dict(noise=args.noise, object_dir=args.object_dir, render_mode="rgb_array", max_episode_steps=2000)
-    runner = EpisodeRunner(EpisodeSpec("tandem3d", str(args.checkpoint), float(data.get("threshold", 0.98)),
-                                       int(data.get("max_points", 128)), bool(data.get("greedy", False)),
-                                       tuple(sorted(env_kwargs.items()))))
+    runner = EpisodeRunner(episode_spec("tandem3d", args.checkpoint, data, noise=args.noise, object_dir=args.object_dir,
+                                        render_mode="rgb_array", max_episode_steps=2000))
     env, base = runner.env, runner.env.unwrapped
     args.out.mkdir(parents=True, exist_ok=True)
     written = []

@@ -93,6 +93,17 @@ class EpisodeSpec:
     env_kwargs: tuple[tuple[str, object], ...]
 
 
+def episode_spec(method: str, checkpoint: str | Path | None, data: dict, threshold: float | None = None,
+                 greedy: bool | None = None, **env_kwargs) -> EpisodeSpec:
+    """The spec of `method` with `checkpoint` (`data`: its loaded dict, {} without one): the threshold,
+    number of points read and move selection the checkpoint records, unless given."""
+    threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
+    if greedy is None:  # the checkpoint's own way of picking moves (sampled when it says none)
+        greedy = bool(data.get("greedy", False))
+    return EpisodeSpec(method, None if checkpoint is None else str(checkpoint), threshold,
+                       int(data.get("max_points", MAX_POINTS)), greedy, tuple(sorted(env_kwargs.items())))
+
+
 class EpisodeRunner:
     """One worker's recognition env and method.  It runs whole episodes, each from its own seed: the env is
     reset with it and the explorer's randomness is seeded with it, so an episode depends on its seed alone
@@ -107,7 +118,7 @@ class EpisodeRunner:
         import tandem3d_ms  # noqa: F401  (registers the env in this process)
         from tandem3d_ms.checkpoint import load_checkpoint
         from tandem3d_ms.evaluate import discriminator_of, load_agent
-        from tandem3d_ms.recognition import AllInOneWrapper, RecognitionWrapper
+        from tandem3d_ms.recognition import recognition_env
 
         torch.set_num_threads(1)  # one core per worker process
         method = METHODS[spec.method]
@@ -118,14 +129,7 @@ class EpisodeRunner:
             else:
                 discriminator = discriminator_of(load_checkpoint(spec.checkpoint), spec.checkpoint)
         env = CPUGymWrapper(gym.make("TactileRecognize-v0", **dict(spec.env_kwargs)))
-        if method.discriminator == "network":
-            self.env = RecognitionWrapper(env, discriminator, spec.threshold, spec.max_points)
-        elif method.discriminator == "icp":
-            from tandem3d_ms.icp import ICPRecognitionWrapper
-
-            self.env = ICPRecognitionWrapper(env, spec.threshold, spec.max_points)
-        else:
-            self.env = AllInOneWrapper(env)
+        self.env = recognition_env(env, method.discriminator, discriminator, spec.threshold, spec.max_points)
         self.discriminator = discriminator
 
     def explorer(self, seed: int):
@@ -185,12 +189,12 @@ def _journal_key(spec: EpisodeSpec) -> str:
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 
 
-def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float]:
-    """The finished episodes of `journal` run with `key` (by seed) and the wall time their runs took; a
-    line cut short by a crash, or run with another key, is ignored."""
-    done, walls = {}, {}
-    if journal.is_file():
-        for line in journal.read_text().splitlines():
+def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float, bool]:
+    """The finished episodes of `journal` run with `key` (by seed), the wall time their runs took, and
+    whether its last line was cut short (by a crash; ignored, like lines run with another key)."""
+    done, walls, text = {}, {}, journal.read_text() if journal.is_file() else ""
+    if text:
+        for line in text.splitlines():
             try:
                 entry = json.loads(line)
             except json.JSONDecodeError:
@@ -198,7 +202,7 @@ def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float]:
             if entry.get("key") == key:
                 done[entry["episode"]["seed"]] = entry["episode"]
                 walls[entry["run"]] = max(walls.get(entry["run"], 0.0), entry["elapsed_s"])
-    return done, sum(walls.values())
+    return done, sum(walls.values()), bool(text) and not text.endswith("\n")
 
 
 def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, progress: bool = True,
@@ -221,8 +225,8 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
     if journal is not None:
         journal, key, run = Path(journal), _journal_key(spec), uuid.uuid4().hex
         journal.parent.mkdir(parents=True, exist_ok=True)
-        done, earlier_wall = _read_journal(journal, key)
-        if journal.is_file() and not journal.read_bytes().endswith(b"\n"):
+        done, earlier_wall, cut_short = _read_journal(journal, key)
+        if cut_short:
             with journal.open("a") as f:  # end a line cut short, so the next episode's starts afresh
                 f.write("\n")
     results = [done[s] for s in seeds if s in done]
@@ -283,16 +287,12 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
         else:  # a scripted explorer: the checkpoint's discriminator only
             data = load_checkpoint(path, require=("discriminator",))
             discriminator_of(data, path)
-    max_points = int(data.get("max_points", MAX_POINTS))
-    threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
-    if greedy is None:  # the checkpoint's own way of picking moves (sampled when it says none)
-        greedy = bool(data.get("greedy", False))
-    env_kwargs = dict(noise=noise, object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
-    episode_spec = EpisodeSpec(method, None if path is None else str(path), threshold, max_points, greedy,
-                               tuple(sorted(env_kwargs.items())))
-    results, wall = run_episodes(episode_spec, episodes, seed, num_envs, progress, journal)
+    run_spec = episode_spec(method, path, data, threshold, greedy, noise=noise, object_dir=object_dir,
+                         max_episode_steps=max_episode_steps, **noise_kwargs)
+    results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal)
     summary = summarise(results)
     summary["wall_s"] = round(wall, 1)
     summary.update(method=method, checkpoint=None if path is None else _shown(path), noise=noise, seed=seed,
-                   num_envs=num_envs, threshold=threshold, greedy=greedy, **{k: float(v) for k, v in noise_kwargs.items()})
+                   num_envs=num_envs, threshold=run_spec.threshold, greedy=run_spec.greedy,
+                   **{k: float(v) for k, v in noise_kwargs.items()})
     return summary

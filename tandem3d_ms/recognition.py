@@ -155,21 +155,30 @@ class AllInOneWrapper(gym.Wrapper):
         return obs, float(info["success"]), True, False, info
 
 
-def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS,
-                          recogniser: str = "network", **env_kwargs) -> gym.vector.VectorEnv:
-    """Worker processes of recognition episodes.  `recogniser`: "network" (each worker holds a
-    discriminator, loaded afterwards with ``envs.call("set_discriminator_state", state_dict)``), "icp"
-    (``icp.ICPRecognitionWrapper``) or "none" (`AllInOneWrapper`: the explorer guesses)."""
-    from tandem3d_ms.vector import make_vec_env
-
+def recognition_env(env: gym.Env, recogniser: str = "network", discriminator: Discriminator | None = None,
+                    threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS) -> gym.Env:
+    """A ``CPUGymWrapper``-wrapped TactileRecognize-v0 as a recognition episode.  `recogniser`: "network"
+    (`RecognitionWrapper` with `discriminator`, a fresh one when None), "icp" (``icp.ICPRecognitionWrapper``)
+    or "none" (`AllInOneWrapper`: the explorer guesses)."""
     if recogniser == "network":
-        wrap = lambda env: RecognitionWrapper(env, Discriminator(), threshold, max_points)  # noqa: E731
-    elif recogniser == "icp":
+        return RecognitionWrapper(env, discriminator if discriminator is not None else Discriminator(), threshold,
+                                  max_points)
+    if recogniser == "icp":
         from tandem3d_ms.icp import ICPRecognitionWrapper
 
-        wrap = lambda env: ICPRecognitionWrapper(env, threshold, max_points)  # noqa: E731
-    elif recogniser == "none":
-        wrap = AllInOneWrapper
-    else:
+        return ICPRecognitionWrapper(env, threshold, max_points)
+    if recogniser == "none":
+        return AllInOneWrapper(env)
+    raise ValueError(f"recogniser={recogniser!r}; expected 'network', 'icp' or 'none'")
+
+
+def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS,
+                          recogniser: str = "network", **env_kwargs) -> gym.vector.VectorEnv:
+    """Worker processes of recognition episodes (`recognition_env`); with the "network" recogniser each worker
+    holds a discriminator, loaded afterwards with ``envs.call("set_discriminator_state", state_dict)``."""
+    from tandem3d_ms.vector import make_vec_env
+
+    if recogniser not in ("network", "icp", "none"):  # refused here, not in every worker
         raise ValueError(f"recogniser={recogniser!r}; expected 'network', 'icp' or 'none'")
-    return make_vec_env(num_envs, wrap=wrap, **env_kwargs)
+    return make_vec_env(num_envs, wrap=lambda env: recognition_env(env, recogniser, None, threshold, max_points),
+                        **env_kwargs)
