@@ -141,6 +141,10 @@ class Eval:
     greedy: Optional[bool] = None
     """the explorer's most likely move (True) or one sampled from its policy (False); default: what the
     checkpoint records (``tandem3d export --greedy``), else sampled"""
+    recovery_after: Optional[int] = None
+    """steps without a new reading after which the finger goes back up, over the centre and down to the
+    object (``explorers.recovery_action``); 0: never; default: what the checkpoint records
+    (``tandem3d export --recovery-after``), else never"""
     max_episode_steps: int = 2000
     object_dir: Optional[str] = None
 
@@ -167,7 +171,7 @@ def run_eval(args: Eval) -> dict:
              if v is not None}
     summary = evaluate(args.checkpoint, noise=args.noise, episodes=args.episodes, seed=args.seed,
                        num_envs=args.num_envs, object_dir=args.object_dir, greedy=args.greedy,
-                       max_episode_steps=args.max_episode_steps, **extra)
+                       recovery_after=args.recovery_after, max_episode_steps=args.max_episode_steps, **extra)
     print_summary(summary)
     if args.json is not None:
         print(f"wrote {write_json(summary, args.json)}")
@@ -233,12 +237,16 @@ class Export:
     greedy: Optional[bool] = None
     """record how evaluation picks the explorer's moves: its most likely move (True) or one sampled from its
     policy (False); default: keep the source's"""
+    recovery_after: Optional[int] = None
+    """record after how many steps without a new reading evaluation sends the finger back to the object
+    (``explorers.recovery_action``); 0: never; default: keep the source's"""
 
 
 def export(args: Export) -> Path:
     from tandem3d_ms.checkpoint import export_weights
 
-    path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only, greedy=args.greedy)
+    path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only, greedy=args.greedy,
+                          recovery_after=args.recovery_after)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     return path
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from tandem3d_ms.agents.disco_finger import START_QPOS
+
 # Actions (see tandem3d_ms.tasks.ACTION_NAMES): 2 * axis for +, 2 * axis + 1 for -.
 DOWN = 5
 
@@ -410,3 +412,30 @@ class ContourExplorer:
 
 
 EXPLORERS["contour"] = ContourExplorer
+
+
+# The finger starts over the workspace centre, and every object covers the centre column
+# (``TactileRecognize-v0._place_object``): going down it from the start height always reaches the object.
+START_HEIGHT = float(START_QPOS[2])
+
+
+def recovery_action(obs: dict, lost_after: int) -> int | None:
+    """The move back to the object once `lost_after` steps have passed without a new reading, else None.
+
+    A network explorer reads a reading's age through features that saturate (``models.explorer_counters``
+    counts up to ``COUNTER_AGES`` steps, the recency decays to nothing), so from then on its input barely
+    changes between steps and a greedy explorer repeats a cycle of moves for the rest of the episode; the
+    usual cause is a fake reading (contact noise) before the first real touch, which leaves the finger
+    searching around a point where there is nothing.  The way back: up to the start height, over to the
+    centre column, then down it until the next reading (the object covers the centre column), after which
+    the explorer has a real reading to work from again.
+    """
+    count = int(obs["num_readings"])
+    if count == 0 or int(obs["steps"]) - int(np.asarray(obs["reading_steps"])[count - 1]) < lost_after:
+        return None
+    tip = np.asarray(obs["tip_pos"], dtype=float)
+    if np.linalg.norm(tip[:2]) <= 0.01:
+        return DOWN
+    if tip[2] < START_HEIGHT - 0.005:  # up first, so that the way over the object is free
+        return UP
+    return _horizontal_action(-tip)

@@ -91,17 +91,33 @@ class EpisodeSpec:
     max_points: int
     greedy: bool
     env_kwargs: tuple[tuple[str, object], ...]
+    recovery_after: int | None = None
+    """a network explorer's steps without a reading before ``explorers.recovery_action`` takes over (None: never)"""
 
 
 def episode_spec(method: str, checkpoint: str | Path | None, data: dict, threshold: float | None = None,
-                 greedy: bool | None = None, **env_kwargs) -> EpisodeSpec:
+                 greedy: bool | None = None, recovery_after: int | None = None, **env_kwargs) -> EpisodeSpec:
     """The spec of `method` with `checkpoint` (`data`: its loaded dict, {} without one): the threshold,
-    number of points read and move selection the checkpoint records, unless given."""
+    number of points read, move selection and recovery the checkpoint records, unless given
+    (`recovery_after` 0: no recovery)."""
     threshold = float(data.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else threshold
     if greedy is None:  # the checkpoint's own way of picking moves (sampled when it says none)
         greedy = bool(data.get("greedy", False))
+    if recovery_after is None:  # the checkpoint's own (none when it says none)
+        recovery_after = data.get("recovery_after")
+    recovery_after = check_recovery_after(recovery_after)
     return EpisodeSpec(method, None if checkpoint is None else str(checkpoint), threshold,
-                       int(data.get("max_points", MAX_POINTS)), greedy, tuple(sorted(env_kwargs.items())))
+                       int(data.get("max_points", MAX_POINTS)), greedy, tuple(sorted(env_kwargs.items())),
+                       recovery_after or None)
+
+
+def check_recovery_after(recovery_after) -> int | None:
+    """`recovery_after` as an int >= 0 (or None), refused with a clear error otherwise."""
+    if recovery_after is None:
+        return None
+    if isinstance(recovery_after, bool) or not isinstance(recovery_after, (int, np.integer)) or recovery_after < 0:
+        raise ValueError(f"recovery_after={recovery_after!r}; expected a number of steps >= 0 (0: no recovery)")
+    return int(recovery_after)
 
 
 class EpisodeRunner:
@@ -134,7 +150,7 @@ class EpisodeRunner:
 
     def explorer(self, seed: int):
         """The method's explorer for one episode: observation (unbatched) -> action."""
-        from tandem3d_ms.explorers import EXPLORERS
+        from tandem3d_ms.explorers import EXPLORERS, recovery_action
 
         if self.network is None:
             name = METHODS[self.spec.method].explorer
@@ -143,6 +159,10 @@ class EpisodeRunner:
         generator = torch.Generator().manual_seed(seed)
 
         def act(obs: dict) -> int:
+            if self.spec.recovery_after is not None:
+                move = recovery_action(obs, self.spec.recovery_after)
+                if move is not None:
+                    return move
             points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, self.spec.max_points,
                                           recency=self.network.recency, counters=self.network.counters)
             with torch.no_grad():
@@ -185,7 +205,10 @@ def _journal_key(spec: EpisodeSpec) -> str:
     import hashlib
 
     digest = None if spec.checkpoint is None else hashlib.sha256(Path(spec.checkpoint).read_bytes()).hexdigest()[:16]
-    spec_text = repr((spec.method, digest, spec.threshold, spec.max_points, spec.greedy, spec.env_kwargs))
+    fields = (spec.method, digest, spec.threshold, spec.max_points, spec.greedy, spec.env_kwargs)
+    if spec.recovery_after is not None:  # only then, so journals from before the field keep their key
+        fields += (spec.recovery_after,)
+    spec_text = repr(fields)
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 
 
@@ -263,7 +286,7 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
                     num_envs: int | None = None, checkpoint: str | Path | None = None,
                     checkpoint_dir: str | Path | None = None, threshold: float | None = None,
                     object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool | None = None,
-                    progress: bool = True, journal: str | Path | None = None, **noise_kwargs) -> dict:
+                    recovery_after: int | None = None, progress: bool = True, journal: str | Path | None = None, **noise_kwargs) -> dict:
     """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method), over
     the episodes with seeds seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per
     core; the numbers do not depend on it).  With a `journal` an interrupted evaluation continues where it
@@ -287,12 +310,13 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
         else:  # a scripted explorer: the checkpoint's discriminator only
             data = load_checkpoint(path, require=("discriminator",))
             discriminator_of(data, path)
-    run_spec = episode_spec(method, path, data, threshold, greedy, noise=noise, object_dir=object_dir,
-                         max_episode_steps=max_episode_steps, **noise_kwargs)
+    run_spec = episode_spec(method, path, data, threshold, greedy, recovery_after, noise=noise,
+                            object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
     results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal)
     summary = summarise(results)
     summary["wall_s"] = round(wall, 1)
     summary.update(method=method, checkpoint=None if path is None else _shown(path), noise=noise, seed=seed,
                    num_envs=num_envs, threshold=run_spec.threshold, greedy=run_spec.greedy,
+                   recovery_after=run_spec.recovery_after,
                    **{k: float(v) for k, v in noise_kwargs.items()})
     return summary

@@ -246,3 +246,54 @@ def test_all_in_one_labels_guess_the_object_from_the_step_the_discriminator_is_s
     steps = [int(rng.integers(len(demo["actions"]))) for _ in range(200) if rng.integers(1) == 0]
     expected = [15 if t >= 4 else 5 for t in steps]
     assert actions.tolist() == expected and {5, 15} <= set(expected)
+
+
+def _lost_obs(tip, age, count=1):
+    """An observation `age` steps after the newest of `count` readings, with the finger's apex at `tip`."""
+    return dict(num_readings=count, steps=10 + age, reading_steps=np.array([10] * count + [0] * 3),
+                tip_pos=np.asarray(tip, dtype=np.float32))
+
+
+def test_the_recovery_waits_for_its_steps_then_goes_up_over_and_down_the_centre_column():
+    from tandem3d_ms.explorers import DOWN, START_HEIGHT, UP, recovery_action
+
+    assert recovery_action(_lost_obs([0.05, 0.0, 0.1], 19), lost_after=20) is None
+    assert recovery_action(_lost_obs([0.05, 0.0, 0.1], 50, count=0), lost_after=20) is None  # nothing to lose
+    assert recovery_action(_lost_obs([0.05, 0.0, 0.1], 20), lost_after=20) == UP
+    assert recovery_action(_lost_obs([0.05, -0.02, START_HEIGHT], 20), lost_after=20) == 1  # -x, towards 0
+    assert recovery_action(_lost_obs([0.0, -0.05, START_HEIGHT], 20), lost_after=20) == 2  # +y
+    assert recovery_action(_lost_obs([0.004, 0.005, 0.1], 20), lost_after=20) == DOWN
+
+
+@requires_objects
+@pytest.mark.parametrize("object_id", [0, 3])
+def test_a_finger_that_lost_the_object_is_brought_back_to_a_touch_on_its_surface(env, object_id):
+    """Touch the top, wander off (up and 8 cm sideways) until lost, then follow the recovery alone: it must
+    come back to a reading that lies on the object."""
+    import trimesh
+
+    from tandem3d_ms.explorers import DOWN, UP, recovery_action
+    from tandem3d_ms.viz import object_mesh_in_workspace
+
+    obs, info = env.reset(seed=7, options=dict(object_id=object_id))
+    for _ in range(60):
+        obs, _, _, _, info = env.step(DOWN)
+        if obs["new_reading"]:
+            break
+    assert obs["new_reading"], "the descent at the centre did not touch the object"
+    for move in [UP] * 4 + [0] * 8:  # 4 cm up and 8 cm along +x, where nothing is touched
+        assert recovery_action(obs, lost_after=12) is None
+        obs, _, _, _, info = env.step(move)
+        assert not obs["new_reading"]
+    count = int(obs["num_readings"])
+    for _ in range(80):
+        move = recovery_action(obs, lost_after=12)
+        assert move is not None
+        obs, _, _, _, info = env.step(move)
+        if int(obs["num_readings"]) > count:
+            break
+    assert int(obs["num_readings"]) == count + 1, "the recovery did not get back to the object in 80 moves"
+    mesh = object_mesh_in_workspace(env.unwrapped.object_assets[int(info["object_id"])].surface, info["object_pose"])
+    reading = np.asarray(obs["readings"])[count]
+    _, distance, _ = trimesh.proximity.closest_point(mesh, reading[None, :3])
+    assert distance[0] < 2e-3

@@ -137,3 +137,34 @@ def test_a_checkpoint_records_how_its_moves_are_picked_and_render_shows_eval_epi
     assert evaluate_method("tandem3d", checkpoint=tmp_path / "tandem3d_low.pt", **kwargs)["greedy"] is False
     written = render(Render(checkpoint=greedy, episodes=1, out=tmp_path / "render", seed=3, max_steps=6))
     assert [p.suffix for p in written] == [".mp4", ".png"] and all(p.stat().st_size > 1000 for p in written)
+
+
+@requires_objects
+def test_a_checkpoint_records_its_recovery_and_the_runner_moves_by_it_once_lost(tmp_path):
+    """`tandem3d export --recovery-after N` records the recovery; eval uses it unless told otherwise (0: off);
+    the episode runner's explorer then makes the recovery's move on a lost observation, and a bad value is
+    refused with its name."""
+    from tandem3d_ms.checkpoint import export_weights, load_checkpoint
+    from tandem3d_ms.explorers import recovery_action
+    from tandem3d_ms.methods import EpisodeRunner, episode_spec, evaluate_method
+
+    _tiny_checkpoints(tmp_path)
+    plain = tmp_path / "tandem3d_low.pt"
+    recovering = export_weights(plain, tmp_path / "recovering.pt", greedy=True, recovery_after=3)
+    kwargs = dict(episodes=1, seed=3, num_envs=1, max_episode_steps=20, progress=False)
+    assert evaluate_method("tandem3d", checkpoint=recovering, **kwargs)["recovery_after"] == 3
+    assert evaluate_method("tandem3d", checkpoint=recovering, recovery_after=0, **kwargs)["recovery_after"] is None
+    assert evaluate_method("tandem3d", checkpoint=plain, **kwargs)["recovery_after"] is None
+    assert "recovery_after" not in load_checkpoint(export_weights(recovering, tmp_path / "off.pt", recovery_after=0))
+    for bad in (-1, 2.5, "20", True):
+        with pytest.raises(ValueError, match=f"recovery_after={bad!r}; expected a number of steps"):
+            export_weights(plain, tmp_path / "bad.pt", recovery_after=bad)
+
+    runner = EpisodeRunner(episode_spec("tandem3d", recovering, load_checkpoint(recovering), max_episode_steps=20))
+    obs, _ = runner.env.reset(seed=3)
+    act = runner.explorer(seed=3)
+    lost = dict(obs, num_readings=np.int32(1), steps=np.int32(9), reading_steps=np.array([5] + [0] * 63))
+    for tip in ([0.05, 0.0, 0.1], [0.05, -0.02, 0.3], [0.0, -0.05, 0.3], [0.0, 0.0, 0.2]):
+        observed = dict(lost, tip_pos=np.asarray(tip, dtype=np.float32))
+        assert act(observed) == recovery_action(observed, 3)
+    runner.env.close()
