@@ -282,29 +282,24 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
     return sorted(results, key=lambda r: r["seed"]), earlier_wall + time.perf_counter() - start
 
 
-def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
-                    num_envs: int | None = None, checkpoint: str | Path | None = None,
-                    checkpoint_dir: str | Path | None = None, threshold: float | None = None,
-                    object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool | None = None,
-                    recovery_after: int | None = None, progress: bool = True, journal: str | Path | None = None, **noise_kwargs) -> dict:
-    """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method), over
-    the episodes with seeds seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per
-    core; the numbers do not depend on it).  With a `journal` an interrupted evaluation continues where it
-    stopped (``run_episodes``)."""
+def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None = None,
+                checkpoint_dir: str | Path | None = None, threshold: float | None = None,
+                object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool | None = None,
+                recovery_after: int | None = None, **noise_kwargs) -> tuple[EpisodeSpec, Path | None]:
+    """The spec that runs `method` under `noise`, and its checkpoint (the given one, else the shipped one);
+    the checkpoint is loaded here, so that a bad one is refused before any worker starts."""
     from tandem3d_ms.checkpoint import load_checkpoint
-    from tandem3d_ms.evaluate import discriminator_of, load_agent, summarise
+    from tandem3d_ms.evaluate import discriminator_of, load_agent
 
     if method not in METHODS:
         raise ValueError(f"method={method!r}; expected one of {list(METHODS)}")
     spec = METHODS[method]
-    num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
     path = Path(checkpoint) if checkpoint is not None else checkpoint_path(method, noise, checkpoint_dir)
     data = {}
     if path is not None:
         if not path.is_file():
             raise FileNotFoundError(f"{method} under {noise} noise needs {path}; train it as docs/results.md "
                                     "describes, or pass --checkpoint-dir")
-        # Loaded here too, so that a bad checkpoint is refused before any worker starts.
         if spec.explorer == "network":
             _, _, data = load_agent(path, all_in_one=spec.discriminator == "none")
         else:  # a scripted explorer: the checkpoint's discriminator only
@@ -312,11 +307,32 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
             discriminator_of(data, path)
     run_spec = episode_spec(method, path, data, threshold, greedy, recovery_after, noise=noise,
                             object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
+    return run_spec, path
+
+
+def spec_key(spec: EpisodeSpec) -> str:
+    """What a set of episodes was run with (the journal's key): a result with another key is stale."""
+    return _journal_key(spec)
+
+
+def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
+                    num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None,
+                    **spec_kwargs) -> dict:
+    """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method and
+    the key of what it ran: ``spec_key``), over the episodes with seeds seed .. seed + episodes - 1, in
+    `num_envs` worker processes (default: one per core; the numbers do not depend on it).  `spec_kwargs`
+    go to ``method_spec`` (checkpoint, checkpoint_dir, threshold, object_dir, max_episode_steps, greedy,
+    recovery_after, noise overrides).  With a `journal` an interrupted evaluation continues where it
+    stopped (``run_episodes``)."""
+    from tandem3d_ms.evaluate import summarise
+
+    run_spec, path = method_spec(method, noise, **spec_kwargs)
+    num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
     results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal)
     summary = summarise(results)
     summary["wall_s"] = round(wall, 1)
+    noise_kwargs = {k: float(v) for k, v in spec_kwargs.items() if k in ("contact_prob", "localization_mean")}
     summary.update(method=method, checkpoint=None if path is None else _shown(path), noise=noise, seed=seed,
                    num_envs=num_envs, threshold=run_spec.threshold, greedy=run_spec.greedy,
-                   recovery_after=run_spec.recovery_after,
-                   **{k: float(v) for k, v in noise_kwargs.items()})
+                   recovery_after=run_spec.recovery_after, spec_key=spec_key(run_spec), **noise_kwargs)
     return summary

@@ -12,7 +12,7 @@ import io
 import json
 from pathlib import Path
 
-from tandem3d_ms.methods import METHODS, evaluate_method
+from tandem3d_ms.methods import METHODS, evaluate_method, method_spec, spec_key
 from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
 from tandem3d_ms.objects import atomic_write_bytes
 
@@ -24,22 +24,24 @@ def _write_atomically(path: Path, text: str) -> Path:
     return path
 
 
-def cached_cell(path: Path, episodes: int, seed: int, **condition) -> dict | None:
-    """The cell saved at `path` if it was run with these episodes, seed and noise values, else None."""
+def cached_cell(path: Path, episodes: int, seed: int, key: str) -> dict | None:
+    """The cell saved at `path` if it ran these episodes from this seed with the spec whose key is `key`
+    (``methods.spec_key``: method, checkpoint content, noise, ...), else None: a retrained checkpoint or
+    another setting makes the saved cell stale."""
     if not path.is_file():
         return None
     try:
         cell = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None
-    same = cell.get("episodes") == episodes and cell.get("seed") == seed
-    return cell if same and all(cell.get(k) == v for k, v in condition.items()) else None
+    same = cell.get("episodes") == episodes and cell.get("seed") == seed and cell.get("spec_key") == key
+    return cell if same else None
 
 
 def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, **kwargs) -> dict:
-    """Evaluate one cell, or return it from `path` when already done."""
-    condition = {k: kwargs[k] for k in ("contact_prob", "localization_mean") if k in kwargs}
-    cell = cached_cell(path, episodes, seed, **condition)
+    """Evaluate one cell, or return it from `path` when already done with the same spec."""
+    spec_kwargs = {k: v for k, v in kwargs.items() if k not in ("num_envs", "progress")}
+    cell = cached_cell(path, episodes, seed, spec_key(method_spec(method, noise, **spec_kwargs)[0]))
     if cell is not None:
         print(f"{method:14s} {noise:5s} kept ({path})")
         return cell
