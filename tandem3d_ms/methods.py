@@ -198,10 +198,10 @@ def _run_episode(spec: EpisodeSpec, seed: int) -> dict:
     return _RUNNER.run(seed)
 
 
-def _journal_key(spec: EpisodeSpec) -> str:
-    """What a journal's episodes were run with: the spec, with the checkpoint's content in place of its path
-    (a file retrained under the same name must not pass its old episodes off as new ones, and the same
-    file elsewhere is the same method)."""
+def spec_key(spec: EpisodeSpec) -> str:
+    """What a set of episodes (a journal's, a saved table cell's) was run with: the spec, with the
+    checkpoint's content in place of its path (a file retrained under the same name must not pass its old
+    episodes off as new ones, and the same file elsewhere is the same method)."""
     import hashlib
 
     digest = None if spec.checkpoint is None else hashlib.sha256(Path(spec.checkpoint).read_bytes()).hexdigest()[:16]
@@ -246,7 +246,7 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
     seeds = range(seed, seed + episodes)
     done, earlier_wall = {}, 0.0
     if journal is not None:
-        journal, key, run = Path(journal), _journal_key(spec), uuid.uuid4().hex
+        journal, key, run = Path(journal), spec_key(spec), uuid.uuid4().hex
         journal.parent.mkdir(parents=True, exist_ok=True)
         done, earlier_wall, cut_short = _read_journal(journal, key)
         if cut_short:
@@ -308,11 +308,6 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
     run_spec = episode_spec(method, path, data, threshold, greedy, recovery_after, noise=noise,
                             object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
     return run_spec, path
-
-
-def spec_key(spec: EpisodeSpec) -> str:
-    """What a set of episodes was run with (the journal's key): a result with another key is stale."""
-    return _journal_key(spec)
 
 
 def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
