@@ -44,27 +44,29 @@ class ICPDiscriminator:
     def errors(self, positions: np.ndarray) -> np.ndarray:
         """(K,) each object's error for the readings' positions (N, 3): the smallest root-mean-square distance
         (metres) after ICP over the initial yaws."""
-        positions = np.asarray(positions, dtype=np.float64)
-        errors = np.full(self.num_objects, np.inf)
-        if len(positions) == 0:
-            return errors
-        centre = positions.mean(0)
-        for k, cloud in enumerate(self.clouds):
-            target_centre = cloud.mean(0)
-            for yaw in self.yaws:
-                c, s = np.cos(yaw), np.sin(yaw)
-                initial = np.eye(4)
-                initial[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-                initial[:3, 3] = target_centre - initial[:3, :3] @ centre
-                _, _, cost = trimesh.registration.icp(positions, cloud, initial=initial,
-                                                      threshold=self.tolerance,
-                                                      max_iterations=self.max_iterations, scale=False,
-                                                      reflection=False)
-                # trimesh's cost is the mean squared distance to the matched object points (procrustes'
-                # weighted sum of squared distances, the weights summing to 1), so its root is the
-                # root-mean-square distance in metres, which the threshold is read in.
-                errors[k] = min(errors[k], float(np.sqrt(cost)))
-        return errors
+        search = self.search(positions)
+        search.run_all()
+        return search.best
+
+    def search(self, positions: np.ndarray) -> "ICPSearch":
+        """The ICP runs of the readings' positions (N, 3) against every object and yaw, run as a threshold
+        needs them (``ICPSearch.matches``)."""
+        return ICPSearch(self, positions)
+
+    def register(self, positions: np.ndarray, object_index: int, yaw: float) -> float:
+        """The root-mean-square distance (metres) of the positions (N, 3) to object `object_index`'s points
+        after ICP from `yaw` (the centroids aligned)."""
+        cloud = self.clouds[object_index]
+        c, s = np.cos(yaw), np.sin(yaw)
+        initial = np.eye(4)
+        initial[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        initial[:3, 3] = cloud.mean(0) - initial[:3, :3] @ positions.mean(0)
+        _, _, cost = trimesh.registration.icp(positions, cloud, initial=initial, threshold=self.tolerance,
+                                              max_iterations=self.max_iterations, scale=False, reflection=False)
+        # trimesh's cost is the mean squared distance to the matched object points (procrustes' weighted sum
+        # of squared distances, the weights summing to 1), so its root is the root-mean-square distance in
+        # metres, which the threshold is read in.
+        return float(np.sqrt(cost))
 
     def probabilities(self, positions: np.ndarray, step: int) -> np.ndarray:
         """(K,) equal probability over the objects matching within the threshold at this step."""
@@ -76,22 +78,60 @@ class ICPDiscriminator:
 
     def match_probabilities(self, errors: np.ndarray, step: int) -> np.ndarray:
         """(K,) equal probability over the objects whose `errors` are within the threshold at this step."""
-        matches = errors < self.threshold_at(step)
+        return self.spread(errors < self.threshold_at(step))
+
+    def spread(self, matches: np.ndarray) -> np.ndarray:
+        """(K,) equal probability over the `matches` (K, bool); uniform when none matches."""
         if not matches.any():
             return np.full(self.num_objects, 1.0 / self.num_objects)
         return matches / matches.sum()
 
 
+class ICPSearch:
+    """One cloud's ICP runs, made only as far as a match threshold needs them: an object matches once any
+    yaw's error is below the threshold, so its remaining yaws wait until a lower threshold (a later step of
+    the episode, the same cloud) asks again; an object that does not match has had all its yaws run.  The
+    matches are exactly those of the smallest error over all yaws (``ICPDiscriminator.errors``), at a
+    fraction of the ICP runs while many objects match."""
+
+    def __init__(self, icp: ICPDiscriminator, positions: np.ndarray):
+        self.icp = icp
+        self.positions = np.asarray(positions, dtype=np.float64)
+        self.best = np.full(icp.num_objects, np.inf)  # the smallest error over the yaws run so far
+        self.next_yaw = np.zeros(icp.num_objects, dtype=int)
+        if len(self.positions) == 0:  # nothing to register: nothing ever matches
+            self.next_yaw[:] = len(icp.yaws)
+
+    def _run_until(self, k: int, threshold: float) -> None:
+        while self.best[k] >= threshold and self.next_yaw[k] < len(self.icp.yaws):
+            error = self.icp.register(self.positions, k, self.icp.yaws[self.next_yaw[k]])
+            self.best[k] = min(self.best[k], error)
+            self.next_yaw[k] += 1
+
+    def matches(self, threshold: float) -> np.ndarray:
+        """(K,) bool: the objects whose smallest error over all yaws is below `threshold`."""
+        if threshold <= 0.0:  # errors are >= 0: nothing matches, and no ICP needs to run
+            return np.zeros(self.icp.num_objects, dtype=bool)
+        for k in range(self.icp.num_objects):
+            self._run_until(k, threshold)
+        return self.best < threshold
+
+    def run_all(self) -> None:
+        """Run every remaining yaw, so that `best` is each object's smallest error."""
+        for k in range(self.icp.num_objects):
+            self._run_until(k, -np.inf)
+
+
 class ICPRecognitionWrapper(RecognitionWrapper):
     """`RecognitionWrapper` with the ICP discriminator over the env's own object meshes.  An object's ICP
-    error depends on the cloud only, so it is computed once per new cloud; the matches depend on the step
-    (the threshold decays), so the belief is renewed every step.  Past the step where the threshold reaches
-    0 nothing can match, and no ICP runs."""
+    errors depend on the cloud only, so each new cloud gets one ``ICPSearch``, which keeps the ICP runs
+    made so far; the matches depend on the step (the threshold decays), so the belief is renewed every
+    step.  Past the step where the threshold reaches 0 nothing can match, and no ICP runs."""
 
     def __init__(self, env, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS, **icp_kwargs):
         meshes = [asset.surface for asset in env.unwrapped.object_assets]
         super().__init__(env, ICPDiscriminator(meshes, **icp_kwargs), threshold, max_points)
-        self._errors = np.full(self.discriminator.num_objects, np.inf)
+        self._search = self.discriminator.search(np.zeros((0, 3)))
 
     def set_discriminator_state(self, state: dict) -> None:
         raise TypeError("the ICP discriminator has no weights to load")
@@ -101,8 +141,6 @@ class ICPRecognitionWrapper(RecognitionWrapper):
         icp = self.discriminator
         if count != self._last_count:
             self._last_count = count
-            self._errors = np.full(icp.num_objects, np.inf)
-            if count and icp.threshold_at(step) > 0:
-                self._errors = icp.errors(np.asarray(obs["readings"])[max(0, count - self.max_points):count, :3])
-        probs = icp.match_probabilities(self._errors, step)
+            self._search = icp.search(np.asarray(obs["readings"])[max(0, count - self.max_points):count, :3])
+        probs = icp.spread(self._search.matches(icp.threshold_at(step)))
         return int(np.argmax(probs)), float(probs.max())

@@ -42,3 +42,24 @@ def test_icp_error_is_the_root_mean_square_distance_in_metres():
     readings = faces + np.sign(faces[:, :1]) * [1e-3, 0, 0]
     assert np.isclose(icp.errors(readings)[0], 1e-3, rtol=0.01), icp.errors(readings)
     assert icp.errors(faces)[0] < 1e-6  # on the object's own points: no error
+
+
+@requires_objects
+def test_the_search_matches_exactly_the_objects_whose_least_error_is_below_the_threshold():
+    """``ICPSearch`` runs an object's yaws only until one is below the threshold; as the threshold falls
+    (later steps, same cloud) it goes on.  Its matches must be those of the full minimum at every step."""
+    meshes = [asset.surface for asset in resolve_objects(YCB10[:4])]
+    icp = ICPDiscriminator(meshes, yaws=8, max_iterations=10)
+    points, _ = trimesh.sample.sample_surface(meshes[1], 8, seed=3)
+    points = points + [0.01, 0.02, 0.0]
+    errors = np.array([min(icp.register(points, k, yaw) for yaw in icp.yaws) for k in range(4)])
+    assert np.allclose(icp.errors(points), errors)
+    search = icp.search(points)
+    thresholds = sorted(set(np.round(np.concatenate([errors * 1.001, errors * 0.999, [5e-3, 0.0]]), 9)),
+                        reverse=True)
+    assert search.matches(thresholds[0]).all()
+    assert (search.next_yaw < 8).any(), "every yaw ran although the first threshold matches every object"
+    for threshold in thresholds:
+        assert np.array_equal(search.matches(threshold), errors < threshold), (threshold, errors)
+    search.run_all()
+    assert np.allclose(search.best, errors)
