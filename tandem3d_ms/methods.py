@@ -313,21 +313,30 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
 def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
                     num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None,
                     **spec_kwargs) -> dict:
-    """Table I numbers of one method under one noise (``evaluate.summarise``'s dict, plus the method and
-    the key of what it ran: ``spec_key``), over the episodes with seeds seed .. seed + episodes - 1, in
-    `num_envs` worker processes (default: one per core; the numbers do not depend on it).  `spec_kwargs`
-    go to ``method_spec`` (checkpoint, checkpoint_dir, threshold, object_dir, max_episode_steps, greedy,
-    recovery_after, noise overrides).  With a `journal` an interrupted evaluation continues where it
-    stopped (``run_episodes``)."""
+    """Table I numbers of one method under one noise (``evaluate_spec``), `spec_kwargs` going to
+    ``method_spec`` (checkpoint, checkpoint_dir, threshold, object_dir, max_episode_steps, greedy,
+    recovery_after, noise overrides)."""
+    run_spec, path = method_spec(method, noise, **spec_kwargs)
+    return evaluate_spec(run_spec, path, episodes, seed, num_envs, progress, journal)
+
+
+def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000, seed: int = 0,
+                  num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None) -> dict:
+    """``evaluate.summarise``'s dict of `run_spec`'s episodes (`path`: its checkpoint, from ``method_spec``),
+    plus the method, settings and the key of what it ran (``spec_key``), over the episodes with seeds
+    seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per core; the numbers do not
+    depend on it).  With a `journal` an interrupted evaluation continues where it stopped
+    (``run_episodes``)."""
     from tandem3d_ms.evaluate import summarise
 
-    run_spec, path = method_spec(method, noise, **spec_kwargs)
     num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
     results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal)
     summary = summarise(results)
     summary["wall_s"] = round(wall, 1)
-    noise_kwargs = {k: float(v) for k, v in spec_kwargs.items() if k in ("contact_prob", "localization_mean")}
-    summary.update(method=method, checkpoint=None if path is None else _shown(path), noise=noise, seed=seed,
-                   num_envs=num_envs, threshold=run_spec.threshold, greedy=run_spec.greedy,
-                   recovery_after=run_spec.recovery_after, spec_key=spec_key(run_spec), **noise_kwargs)
+    env_kwargs = dict(run_spec.env_kwargs)
+    noise_kwargs = {k: float(env_kwargs[k]) for k in ("contact_prob", "localization_mean") if k in env_kwargs}
+    summary.update(method=run_spec.method, checkpoint=None if path is None else _shown(path),
+                   noise=env_kwargs["noise"], seed=seed, num_envs=num_envs, threshold=run_spec.threshold,
+                   greedy=run_spec.greedy, recovery_after=run_spec.recovery_after, spec_key=spec_key(run_spec),
+                   **noise_kwargs)
     return summary

@@ -12,7 +12,7 @@ import io
 import json
 from pathlib import Path
 
-from tandem3d_ms.methods import METHODS, evaluate_method, method_spec, spec_key
+from tandem3d_ms.methods import METHODS, evaluate_spec, method_spec, spec_key
 from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
 from tandem3d_ms.objects import atomic_write_bytes
 
@@ -38,17 +38,19 @@ def cached_cell(path: Path, episodes: int, seed: int, key: str) -> dict | None:
     return cell if same else None
 
 
-def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, **kwargs) -> dict:
-    """Evaluate one cell, or return it from `path` when already done with the same spec."""
-    spec_kwargs = {k: v for k, v in kwargs.items() if k not in ("num_envs", "progress")}
-    cell = cached_cell(path, episodes, seed, spec_key(method_spec(method, noise, **spec_kwargs)[0]))
+def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, num_envs: int | None = None,
+             **spec_kwargs) -> dict:
+    """Evaluate one cell, or return it from `path` when already done with the same spec (`spec_kwargs`:
+    ``methods.method_spec``'s)."""
+    run_spec, checkpoint = method_spec(method, noise, **spec_kwargs)
+    cell = cached_cell(path, episodes, seed, spec_key(run_spec))
     if cell is not None:
         print(f"{method:14s} {noise:5s} kept ({path})")
         return cell
     # Every finished episode of the cell, kept: an interrupted cell continues from it, a longer one (same
     # seed) extends it, and it records each episode's seed, object, prediction, #actions and #points.
     journal = path.with_suffix(".episodes.jsonl")
-    summary = evaluate_method(method, noise, episodes, seed, journal=journal, **kwargs)
+    summary = evaluate_spec(run_spec, checkpoint, episodes, seed, num_envs, journal=journal)
     _write_atomically(path, json.dumps(summary, indent=2))
     print(f"{method:14s} {noise:5s} success {summary['success_rate']:.3f}, #actions {summary['actions_mean']:.1f}, "
           f"#points {summary['points_mean']:.2f} ({episodes} episodes, {summary['wall_s']:.0f} s)")
