@@ -202,27 +202,37 @@ def pose_key(finger_pose: np.ndarray) -> tuple:
     return _lattice_key(np.asarray(finger_pose[:3], dtype=float), _pose_rotation(finger_pose).as_matrix())
 
 
-def moved_pose(finger_pose: np.ndarray, action: int):
-    """(apex position, scipy Rotation) that `action` aims at from `finger_pose` (apex position + quaternion
-    w, x, y, z), ignoring obstacles: translations by 1 cm, rotations by 15 degrees about the workspace axes
-    through the apex."""
+def _turn_matrices() -> np.ndarray:
+    """(6, 3, 3) the rotations of actions 6-11: 15 degrees about +x, -x, +y, -y, +z, -z."""
     from scipy.spatial.transform import Rotation
 
-    position = np.asarray(finger_pose[:3], dtype=float).copy()
-    rotation = _pose_rotation(finger_pose)
-    axis, sign = (action % 6) // 2, 1.0 if action % 2 == 0 else -1.0
-    if action < 6:
-        position[axis] += sign * 0.01
-        return position, rotation
-    turn = np.zeros(3)
-    turn[axis] = sign * np.deg2rad(15.0)
-    return position, Rotation.from_rotvec(turn) * rotation
+    turns = np.zeros((6, 3))
+    for k in range(6):
+        turns[k, k // 2] = (1.0 if k % 2 == 0 else -1.0) * np.deg2rad(15.0)
+    return Rotation.from_rotvec(turns).as_matrix()
+
+
+_TURNS = _turn_matrices()
+
+
+def moved_poses(finger_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(12, 3) apex positions and (12, 3, 3) rotation matrices that the 12 actions aim at from
+    `finger_pose` (apex position + quaternion w, x, y, z), ignoring obstacles: translations by 1 cm along
+    +x, -x, +y, -y, +z, -z, then rotations by 15 degrees about the workspace axes through the apex.
+    All 12 at once in numpy: the heuristics ask for every target on every step, and one scipy Rotation
+    per target cost more than the simulation."""
+    position = np.asarray(finger_pose[:3], dtype=float)
+    rotation = _pose_rotation(finger_pose).as_matrix()
+    positions = np.repeat(position[None], 12, axis=0)
+    positions[np.arange(6), np.arange(6) // 2] += np.where(np.arange(6) % 2 == 0, 0.01, -0.01)
+    rotations = np.concatenate([np.repeat(rotation[None], 6, axis=0), _TURNS @ rotation])
+    return positions, rotations
 
 
 def lattice_targets(finger_pose: np.ndarray) -> list[tuple]:
-    """The lattice pose each of the 12 actions aims at from `finger_pose` (`moved_pose`, as lattice keys)."""
-    return [_lattice_key(position, rotation.as_matrix())
-            for position, rotation in (moved_pose(finger_pose, action) for action in range(12))]
+    """The lattice pose each of the 12 actions aims at from `finger_pose` (`moved_poses`, as lattice keys)."""
+    positions, rotations = moved_poses(finger_pose)
+    return [_lattice_key(position, rotation) for position, rotation in zip(positions, rotations)]
 
 
 class NotGoBackExplorer:
@@ -271,12 +281,10 @@ class InfoGainExplorer:
 
     def hypotheses(self, obs: dict, actions: list[int]) -> np.ndarray:
         """(len(actions), 6) the reading each move is assumed to give: apex after the move, normal -axis."""
-        pose = np.asarray(obs["finger_pose"], dtype=float)
-        out = np.zeros((len(actions), 6))
-        for row, action in enumerate(actions):
-            position, rotation = moved_pose(pose, action)
-            out[row, :3], out[row, 3:] = position, rotation.as_matrix()[:, 2]  # the tip axis is -z of the finger
-        return out
+        positions, rotations = moved_poses(np.asarray(obs["finger_pose"], dtype=float))
+        actions = np.asarray(actions, dtype=int)
+        # The reading's normal points against the finger's tip axis, which is the finger's -z.
+        return np.concatenate([positions[actions], rotations[actions, :, 2]], axis=1)
 
     def gains(self, obs: dict, actions: list[int]) -> np.ndarray:
         """(len(actions),) H(p) - H(p_c) for each move's assumed reading."""
