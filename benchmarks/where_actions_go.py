@@ -2,6 +2,7 @@
 the discriminator is right before it is sure enough to stop.
 
 usage: python benchmarks/where_actions_go.py --method tandem3d --noise high --episodes 150
+       python benchmarks/where_actions_go.py --noise high --episodes 100 --contour-expert --slide-steps 1
 
 Runs the method's recognition episodes (seeds seed .. seed + episodes - 1, the same episodes as
 ``tandem3d eval``) in this process and prints, over the episodes:
@@ -32,12 +33,23 @@ class Args:
     episodes: int = 150
     seed: int = 0
     thresholds: tuple[float, ...] = (0.5, 0.8, 0.9, 0.95, 0.98)
+    contour_expert: bool = False
+    """move with the trainer's contour expert (``explorers.ContourExplorer``) instead of the method's explorer,
+    the method's discriminator deciding as before"""
+    slide_steps: int = 2
+    """with --contour-expert: its slide between top probes"""
+    readings_per_level: int = 8
+    """with --contour-expert: side readings before it goes a level lower"""
 
 
-def trace_episode(runner, seed: int) -> tuple[int, list[tuple[int, int, int, float]]]:
-    """(object id, [(step, readings, prediction, confidence) after each step]) of one episode."""
+def trace_episode(runner, seed: int, expert: dict | None = None) -> tuple[int, list[tuple[int, int, int, float]]]:
+    """(object id, [(step, readings, prediction, confidence) after each step]) of one episode; `expert`: the
+    contour expert's keyword arguments, to move with it instead of the runner's explorer."""
+    from tandem3d_ms.explorers import ContourExplorer
+
     obs, _ = runner.env.reset(seed=seed)
-    act, trace = runner.explorer(seed), []
+    act = runner.explorer(seed) if expert is None else ContourExplorer(seed=seed, **expert).act
+    trace = []
     while True:
         obs, _, terminated, truncated, info = runner.env.step(act(obs))
         trace.append((int(info["count_steps"]), int(obs["num_readings"]), int(info["prediction"]),
@@ -51,7 +63,8 @@ def main(args: Args) -> None:
 
     spec, _ = method_spec(args.method, args.noise, checkpoint=args.checkpoint)
     runner = EpisodeRunner(spec)
-    episodes = [trace_episode(runner, args.seed + i) for i in range(args.episodes)]
+    expert = dict(slide_steps=args.slide_steps, readings_per_level=args.readings_per_level) if args.contour_expert else None
+    episodes = [trace_episode(runner, args.seed + i, expert) for i in range(args.episodes)]
 
     ends = np.array([trace[-1][0] for _, trace in episodes])
     first = np.array([next((s[0] for s in trace if s[1] > 0), np.nan) for _, trace in episodes])
@@ -63,7 +76,8 @@ def main(args: Args) -> None:
         while k > 0 and trace[k - 1][2] == object_id:
             k -= 1
         right_from.append(trace[k][0] if k < len(trace) else np.nan)  # NaN: wrong at the end
-    print(f"{args.method}, {args.noise} noise, {args.episodes} episodes from seed {args.seed}")
+    mover = f"the contour expert {expert} with {args.method}'s discriminator" if expert else args.method
+    print(f"{mover}, {args.noise} noise, {args.episodes} episodes from seed {args.seed}")
     print(f"  actions:                      mean {ends.mean():.1f}, median {np.median(ends):.1f}")
     print(f"  first reading at step:        mean {np.nanmean(first):.1f}, median {np.nanmedian(first):.1f}")
     print(f"  moves per later reading:      mean {per_reading.mean():.2f}, median {np.median(per_reading):.2f}")
