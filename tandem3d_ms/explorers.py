@@ -185,7 +185,12 @@ EXPLORERS["edge-follower"] = EdgeFollowerExplorer
 
 
 def _lattice_key(position: np.ndarray, rotation: np.ndarray) -> tuple:
-    """A finger pose rounded to the action lattice (1 cm, and rotation matrices to 0.05)."""
+    """A finger pose rounded to the action lattice (1 cm, and rotation matrices to 0.05).
+
+    Some rotations of the 15-degree lattice have an entry exactly on a rounding boundary (+-0.125), where
+    float error decides, so such a pose reached by two paths can get two keys and a heuristic takes it for
+    unvisited; it is 0.5 % of the poses of a random walk.  A key without boundaries would change which moves
+    Not-go-back and Info-gain make, and with them their journalled Table I episodes, so it stays."""
     return tuple(np.round(np.asarray(position) / 0.01).astype(int)) + tuple(np.round(rotation.ravel() / 0.05).astype(int))
 
 

@@ -118,7 +118,9 @@ def test_trainer_refuses_inconsistent_warm_start_switches(tmp_path):
 
 @requires_objects
 def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
-    from tandem3d_ms.explorers import NotGoBackExplorer, lattice_targets, pose_key
+    from scipy.spatial.transform import Rotation
+
+    from tandem3d_ms.explorers import NotGoBackExplorer, lattice_targets, moved_poses, pose_key
 
     explorer = NotGoBackExplorer(seed=0)
     obs, _ = env.reset(seed=4)
@@ -134,7 +136,10 @@ def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
             fresh_choices += 1
         obs, _, _, _, _ = env.step(action)
     assert fresh_choices > 100
-    # In free space the targets are what the moves reach.
+    # In free space the targets are what the moves reach: from the start, as lattice keys; from a tilted,
+    # turned pose, every move as positions and rotations (a rotation composed on the wrong side, or about
+    # the finger's own axes, would reach another pose), and Info-gain's assumed reading is the apex there
+    # with the normal against the tip axis.
     obs, _ = env.reset(seed=4)
     start = lattice_targets(obs["finger_pose"])
     for action in (0, 6, 9):
@@ -142,6 +147,25 @@ def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
         assert not info["blocked"]
         assert pose_key(moved["finger_pose"]) == start[action]
         obs, _ = env.reset(seed=4)
+
+    def tilted():
+        obs, _ = env.reset(seed=4)
+        for action in (8, 10, 10, 6):
+            obs, _, _, _, _ = env.step(action)
+        return obs
+
+    start = tilted()
+    positions, rotations = moved_poses(start["finger_pose"])
+    hypotheses = InfoGainExplorer().hypotheses(start, list(range(12)))
+    for action in range(12):
+        moved, _, _, _, info = env.step(action)
+        assert not info["blocked"]
+        np.testing.assert_allclose(positions[action], moved["finger_pose"][:3], atol=1e-5)
+        w, x, y, z = moved["finger_pose"][3:7]
+        np.testing.assert_allclose(rotations[action], Rotation.from_quat([x, y, z, w]).as_matrix(), atol=1e-5)
+        np.testing.assert_allclose(hypotheses[action, :3], moved["finger_pose"][:3], atol=1e-5)
+        np.testing.assert_allclose(hypotheses[action, 3:], -np.asarray(moved["tip_axis"]), atol=1e-5)
+        tilted()
 
 
 @requires_objects
