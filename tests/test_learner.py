@@ -223,6 +223,21 @@ def test_tiny_train_checkpoint_resume_after_kill_and_eval(tmp_path):
 
 
 @requires_objects
+def test_dagger_rounds_without_explorer_steps_train_the_discriminator_alone(tmp_path):
+    """--dagger-bc-steps 0: the rounds run the explorer and train only the discriminator, on its clouds."""
+    init = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "tandem3d_high.pt"
+    start = load_checkpoint(init, require=("explorer", "discriminator"))
+    train(Args(out=tmp_path / "run", noise="high", init=init, num_envs=1, total_timesteps=0, warm_start_steps=0,
+               bc_steps=0, dagger_iterations=1, dagger_steps=40, dagger_bc_steps=0, disc_updates=16,
+               max_episode_steps=30, counters=True, tensorboard=False))
+    done = load_checkpoint(tmp_path / "run" / "latest.pt", require=("explorer", "discriminator", "history"))
+    assert all(torch.equal(done["explorer"][k], start["explorer"][k]) for k in start["explorer"])
+    assert any(not torch.equal(done["discriminator"][k], start["discriminator"][k]) for k in start["discriminator"])
+    (row,) = [row for row in json.loads(done["history"]) if row["phase"] == "dagger"]
+    assert np.isnan(row["policy_loss"]) and np.isfinite(row["disc_loss"])
+
+
+@requires_objects
 def test_dagger_rounds_resume_after_kill(tmp_path):
     """A run killed in its DAgger rounds resumes from the last finished round (dagger.pt), keeping the
     expert labels gathered so far."""

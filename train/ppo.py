@@ -510,6 +510,8 @@ def train(args: Args) -> Path:
                 observe(obs, info, np.logical_or(terminated, truncated), episodes)
                 object_ids = np.asarray(info["object_id"]).copy()  # a finished env's entry is its next episode's
             global_step += args.dagger_steps * args.num_envs
+            # With --dagger-bc-steps 0 the rounds train the discriminator alone, on the explorer's own clouds.
+            bc_loss = value_loss = torch.tensor(float("nan"))
             for _ in range(args.dagger_bc_steps):
                 # Half the batch from the expert's labels on the explorer's own states, half demonstrations
                 # (whose critic targets keep the critic learning).
