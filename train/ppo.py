@@ -13,6 +13,10 @@ Additions over the paper's recipe, each a switch (``--paper`` turns them all off
                        the returns the warm-started discriminator would have given
   --synthetic-fraction, --demo-fraction
                        shares of synthetic / demonstration clouds in each later discriminator batch
+  --trajectory-episodes
+                       the explorer's own episodes, recorded as evaluation runs them but uncut by the
+                       discriminator; the discriminator is fine-tuned on every prefix of their clouds
+                       (``tandem3d_ms.trajectories``), scored as the stopper of held-out ones
   --touch-reward       reward for a step that produced a true reading (the paper's reward stays the objective)
   --recency            the explorer also reads how recent each reading is
   --init               start both networks from another run's checkpoint (e.g. a high-noise run from the
@@ -111,6 +115,23 @@ class Args:
     """explorer gradient steps per DAgger round (half demonstration steps, half DAgger labels)"""
     dagger_beta: float = 0.2
     """share of the expert's own moves executed during DAgger rollouts"""
+    trajectory_episodes: int = 0
+    """episodes of the explorer moving as ``tandem3d eval`` moves it (greedy, with the recovery), recorded without
+    the discriminator ending them, on every prefix of which the discriminator is then fine-tuned: the clouds
+    its evaluation will show it (0: none, the paper's recipe; ``tandem3d_ms.trajectories``)"""
+    trajectory_steps: int = 100
+    """moves per recorded trajectory"""
+    trajectory_val_episodes: int = 0
+    """more trajectories (other seeds), held out: the discriminator's success rate and #actions as the episode's
+    stopper on them are logged as it fine-tunes (phase "trajectory" in progress.csv)"""
+    trajectory_disc_steps: int = 2000
+    """discriminator gradient steps on the trajectories' prefixes"""
+    trajectory_learning_rate: float = 1e-4
+    trajectory_eval_every: int = 250
+    """fine-tuning steps between checkpoints (and held-out scores)"""
+    trajectories_from: Optional[Path] = None
+    """load the trajectories (and held-out ones) saved by an earlier run (its trajectories.pt) instead of
+    recording them"""
     demos_from: Optional[Path] = None
     """load demonstrations saved by an earlier run (its demonstrations.pt) instead of recording them"""
     init: Optional[Path] = None
@@ -138,6 +159,9 @@ class Args:
     device: str = "cpu"
     object_dir: Optional[str] = None
     tensorboard: bool = True
+
+
+TRAJECTORY_SEED = 1_000_000  # the first seed of --trajectory-episodes (per --seed: + seed * 100,000)
 
 
 def gae(rewards, values, dones, next_value, next_done, gamma, lam):
@@ -245,7 +269,7 @@ def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[
 def train(args: Args) -> Path:
     if args.paper:
         args = dataclasses.replace(args, demo_episodes=0, warm_start_steps=0, bc_steps=0, dagger_iterations=0,
-                                   synthetic_fraction=0.0,
+                                   trajectory_episodes=0, trajectories_from=None, synthetic_fraction=0.0,
                                    demo_fraction=0.0, touch_reward=0.0, init=None,
                                    recency=False, counters=False)
     for name in ("synthetic_fraction", "demo_fraction"):
@@ -265,6 +289,12 @@ def train(args: Args) -> Path:
                          f"--demo-explorer={args.demo_explorer!r} demonstrations would teach another: expected 'contour'")
     if not 0.0 <= args.dagger_beta <= 1.0:
         raise ValueError(f"--dagger-beta={args.dagger_beta!r}; expected a share in [0, 1]")
+    for name in ("trajectory_episodes", "trajectory_val_episodes", "trajectory_disc_steps"):
+        if getattr(args, name) < 0:
+            raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}; expected 0 (none) or more")
+    for name in ("trajectory_steps", "trajectory_eval_every"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}; expected a positive number")
     if args.total_timesteps < 0:
         raise ValueError(f"--total-timesteps={args.total_timesteps!r}; expected 0 (no PPO) or more")
     args.out.mkdir(parents=True, exist_ok=True)
@@ -342,7 +372,8 @@ def train(args: Args) -> Path:
 
     dagger_path = args.out / "dagger.pt"
     dagger = DaggerBuffer(args.dagger_iterations * args.dagger_steps * args.num_envs, width, explorer.channels)
-    start_round = 1
+    start_round = trajectory_step = 1
+    trajectories_path, finetune_path = args.out / "trajectories.pt", args.out / "finetune.pt"
     resume_ppo = args.resume and checkpoint_path.is_file()
     def restore(path, progress_key):
         """Load everything `save_state` wrote to `path`; returns the checkpoint's dict."""
@@ -365,6 +396,11 @@ def train(args: Args) -> Path:
         if args.demo_fraction > 0:
             demos = load_demonstrations(demo_path)
         print(f"resumed from {checkpoint_path} at iteration {start_iteration - 1}, step {global_step}")
+    elif args.resume and finetune_path.is_file():
+        trajectory_step = int(restore(finetune_path, "trajectory_step")["trajectory_step"]) + 1
+        start_round = args.dagger_iterations + 1  # the DAgger rounds, if any, came before
+        demos = load_demonstrations(demo_path) if demo_path.is_file() else []
+        print(f"resumed from {finetune_path} at fine-tuning step {trajectory_step - 1}")
     elif args.resume and dagger_path.is_file():
         data = restore(dagger_path, "round")
         dagger.load(data["dagger"])
@@ -536,7 +572,69 @@ def train(args: Args) -> Path:
                   f"{row['success_rate']:.2f}, length {row['episode_length']:.0f}, imitation loss "
                   f"{row['policy_loss']:.3f}, discriminator accuracy {disc_accuracy:.2f}, {row['steps_per_s']} steps/s")
             rng = save_state(dagger_path, rng, round=round_, dagger=dagger.state())
-    if not resume_ppo and (demos or args.warm_start_steps > 0 or args.dagger_iterations > 0):
+    fine_tune = args.trajectory_episodes > 0 or args.trajectories_from is not None
+    if not resume_ppo and fine_tune and trajectory_step <= args.trajectory_disc_steps:
+        from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
+                                              save_trajectories, stopping_summary)
+
+        start = time.perf_counter()
+        if trajectory_step > 1:  # resumed: the trajectories this run recorded or loaded
+            trajectories, held_out = load_trajectories(trajectories_path)
+        elif args.trajectories_from is not None:
+            trajectories, held_out = load_trajectories(args.trajectories_from)
+            print(f"loaded {len(trajectories)} trajectories (+ {len(held_out)} held out) from {args.trajectories_from}")
+        else:
+            # The explorer as evaluation moves it; seeds far from evaluation's (0 ...).
+            explorer_file = save_checkpoint(args.out / "trajectory_explorer.pt", dict(
+                explorer=explorer.state_dict(), discriminator=discriminator.state_dict(), noise=args.noise,
+                threshold=args.threshold, max_points=args.max_points, explorer_recency=args.recency,
+                explorer_counters=args.counters, num_actions=num_actions, greedy=True, recovery_after=20))
+            first = TRAJECTORY_SEED + args.seed * 100_000
+            record = lambda episodes, seed: record_trajectories(  # noqa: E731
+                explorer_file, episodes, args.trajectory_steps, seed, args.num_envs, args.noise, progress=True,
+                object_dir=args.object_dir, **noise_kwargs) if episodes > 0 else []
+            trajectories = record(args.trajectory_episodes, first)
+            held_out = record(args.trajectory_val_episodes, first + args.trajectory_episodes)
+            global_step += (args.trajectory_episodes + args.trajectory_val_episodes) * args.trajectory_steps
+            print(f"recorded {len(trajectories)} + {len(held_out)} held-out trajectories of "
+                  f"{args.trajectory_steps} steps in {time.perf_counter() - start:.0f} s")
+        if trajectory_step == 1:
+            save_trajectories(trajectories_path, trajectories, held_out)
+        prefixes = all_prefixes(trajectories)
+        if len(prefixes) == 0:
+            raise ValueError(f"the {len(trajectories)} trajectories hold no reading; record more or longer ones "
+                             f"(--trajectory-episodes, --trajectory-steps={args.trajectory_steps})")
+        sources = [(1.0, lambda n: prefix_batch(trajectories, prefixes[rng.integers(len(prefixes), size=n)],
+                                                args.max_points, rng))]
+        if sampler is not None and args.synthetic_fraction > 0:
+            sources.append((args.synthetic_fraction, draw_synthetic))
+        if has_clouds(demos) and args.demo_fraction > 0:
+            sources.append((args.demo_fraction, draw_demo))
+        for group in disc_optimizer.param_groups:
+            group["lr"] = args.trajectory_learning_rate
+        losses = []
+        for step in range(trajectory_step, args.trajectory_disc_steps + 1):
+            losses.append(discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources)))
+            if step % args.trajectory_eval_every == 0 or step == args.trajectory_disc_steps:
+                disc_loss, disc_accuracy = map(float, np.mean(losses, axis=0))
+                losses = []
+                elapsed += time.perf_counter() - start
+                start = time.perf_counter()
+                row = dict(phase="trajectory", iteration=step, global_step=global_step, wall_time=round(elapsed, 1),
+                           disc_accuracy=disc_accuracy, disc_loss=disc_loss)
+                scores = ""
+                if held_out:  # the discriminator as the stopper of the held-out episodes
+                    score = stopping_summary(discriminator, held_out, args.threshold, args.max_points)
+                    row.update(episodes=score["episodes"], success_rate=score["success_rate"],
+                               episode_length=score["actions_mean"])
+                    scores = (f", held out: success {score['success_rate']:.3f}, #actions "
+                              f"{score['actions_mean']:.1f}")
+                log_row(row)
+                print(f"discriminator fine-tuning {step}/{args.trajectory_disc_steps}: loss {disc_loss:.3f}, "
+                      f"accuracy {disc_accuracy:.2f}{scores}")
+                rng = save_state(finetune_path, rng, trajectory_step=step)
+        send_discriminator()
+    if not resume_ppo and (demos or args.warm_start_steps > 0 or args.dagger_iterations > 0 or fine_tune):
         # The warm-started networks, reusable with --init.
         save_checkpoint(args.out / "pretrained.pt", dict(explorer=explorer.state_dict(),
                                                          discriminator=discriminator.state_dict(),
