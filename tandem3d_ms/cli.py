@@ -251,6 +251,54 @@ def export(args: Export) -> Path:
     return path
 
 
+@dataclass
+class Trajectories:
+    """Record a checkpoint's explorer, moving as evaluation moves it, in episodes no discriminator ends
+    (``tandem3d_ms.trajectories``): for ``tandem3d train --trajectories-from``."""
+
+    out: Path = Path("runs/trajectories.pt")
+    checkpoint: Optional[Path] = None
+    """default: the shipped TANDEM3D checkpoint of --noise"""
+    noise: Literal["none", "low", "high"] = "low"
+    episodes: int = 2500
+    steps: int = 100
+    """moves per trajectory"""
+    seed: int = 1_000_000
+    """episode i has seed seed + i (evaluation's episodes have seeds from 0)"""
+    held_out_episodes: int = 400
+    """trajectories kept apart, to score a discriminator as the stopper on (0: none)"""
+    held_out_steps: int = 200
+    held_out_seed: Optional[int] = None
+    """default: right after the training trajectories' seeds"""
+    num_envs: Optional[int] = None
+    """worker processes (default: one per core)"""
+    contact_prob: Optional[float] = None
+    localization_mean: Optional[float] = None
+    object_dir: Optional[str] = None
+
+
+def record(args: Trajectories) -> Path:
+    import os
+
+    from tandem3d_ms.methods import checkpoint_path
+    from tandem3d_ms.trajectories import record_trajectories, save_trajectories
+
+    checkpoint = args.checkpoint or checkpoint_path("tandem3d", args.noise if args.noise != "none" else "low")
+    workers = args.num_envs or os.cpu_count() or 1
+    extra = {k: v for k, v in (("contact_prob", args.contact_prob), ("localization_mean", args.localization_mean))
+             if v is not None}
+    trajectories = record_trajectories(checkpoint, args.episodes, args.steps, args.seed, workers, args.noise,
+                                       progress=True, object_dir=args.object_dir, **extra)
+    held_out_seed = args.seed + args.episodes if args.held_out_seed is None else args.held_out_seed
+    held_out = record_trajectories(checkpoint, args.held_out_episodes, args.held_out_steps, held_out_seed, workers,
+                                   args.noise, progress=True, object_dir=args.object_dir,
+                                   **extra) if args.held_out_episodes > 0 else []
+    path = save_trajectories(args.out, trajectories, held_out)
+    print(f"wrote {path}: {len(trajectories)} trajectories of {args.steps} steps from seed {args.seed}, "
+          f"{len(held_out)} held out of {args.held_out_steps} steps from seed {held_out_seed}")
+    return path
+
+
 MethodName = Literal["random-walk", "not-go-back", "info-gain", "edge-follower", "edge-icp", "ppo-icp", "all-in-one",
                      "tandem3d"]
 
@@ -319,6 +367,7 @@ def main() -> None:
         "eval": (Eval, run_eval),
         "render": (Render, render),
         "export": (Export, export),
+        "trajectories": (Trajectories, record),
         "table": (Table, table),
         "noise-sweep": (NoiseSweep, run_noise_sweep),
     }

@@ -99,3 +99,17 @@ def test_trainer_fine_tunes_the_discriminator_on_trajectories_and_resumes(tmp_pa
     assert any(not torch.equal(done["discriminator"][k], first["discriminator"][k]) for k in start["discriminator"])
     with pytest.raises(ValueError, match="--trajectory-episodes=-1"):
         train(Args(out=tmp_path / "bad", trajectory_episodes=-1))
+    # Trajectories from several files train together; a held-out seed that training uses is refused.
+    from tandem3d_ms.trajectories import load_trajectories, save_trajectories
+
+    trajectories, held_out = load_trajectories(out / "trajectories.pt")
+    files = (save_trajectories(tmp_path / "a.pt", trajectories[:1], held_out),
+             save_trajectories(tmp_path / "b.pt", trajectories[1:], []))
+    from_files = dict(tiny, out=tmp_path / "from_files", trajectory_episodes=0, trajectories_from=files,
+                      trajectory_disc_steps=2)
+    train(Args(**from_files))
+    assert [int(t["seed"]) for t in load_trajectories(tmp_path / "from_files" / "trajectories.pt")[0]] == \
+        [1_000_000, 1_000_001]
+    leaky = save_trajectories(tmp_path / "leaky.pt", [], trajectories[:1])
+    with pytest.raises(ValueError, match="share their seed"):
+        train(Args(**dict(from_files, out=tmp_path / "leaky", trajectories_from=(*files, leaky))))

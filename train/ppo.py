@@ -129,9 +129,9 @@ class Args:
     trajectory_learning_rate: float = 1e-4
     trajectory_eval_every: int = 250
     """fine-tuning steps between checkpoints (and held-out scores)"""
-    trajectories_from: Optional[Path] = None
-    """load the trajectories (and held-out ones) saved by an earlier run (its trajectories.pt) instead of
-    recording them"""
+    trajectories_from: tuple[Path, ...] = ()
+    """load the trajectories (and held-out ones) from these files (an earlier run's trajectories.pt, or
+    ``tandem3d trajectories``'), all together, instead of recording them"""
     demos_from: Optional[Path] = None
     """load demonstrations saved by an earlier run (its demonstrations.pt) instead of recording them"""
     init: Optional[Path] = None
@@ -269,7 +269,7 @@ def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[
 def train(args: Args) -> Path:
     if args.paper:
         args = dataclasses.replace(args, demo_episodes=0, warm_start_steps=0, bc_steps=0, dagger_iterations=0,
-                                   trajectory_episodes=0, trajectories_from=None, synthetic_fraction=0.0,
+                                   trajectory_episodes=0, trajectories_from=(), synthetic_fraction=0.0,
                                    demo_fraction=0.0, touch_reward=0.0, init=None,
                                    recency=False, counters=False)
     for name in ("synthetic_fraction", "demo_fraction"):
@@ -572,7 +572,7 @@ def train(args: Args) -> Path:
                   f"{row['success_rate']:.2f}, length {row['episode_length']:.0f}, imitation loss "
                   f"{row['policy_loss']:.3f}, discriminator accuracy {disc_accuracy:.2f}, {row['steps_per_s']} steps/s")
             rng = save_state(dagger_path, rng, round=round_, dagger=dagger.state())
-    fine_tune = args.trajectory_episodes > 0 or args.trajectories_from is not None
+    fine_tune = args.trajectory_episodes > 0 or bool(args.trajectories_from)
     if not resume_ppo and fine_tune and trajectory_step <= args.trajectory_disc_steps:
         from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
                                               save_trajectories, stopping_summary)
@@ -580,9 +580,13 @@ def train(args: Args) -> Path:
         start = time.perf_counter()
         if trajectory_step > 1:  # resumed: the trajectories this run recorded or loaded
             trajectories, held_out = load_trajectories(trajectories_path)
-        elif args.trajectories_from is not None:
-            trajectories, held_out = load_trajectories(args.trajectories_from)
-            print(f"loaded {len(trajectories)} trajectories (+ {len(held_out)} held out) from {args.trajectories_from}")
+        elif args.trajectories_from:
+            trajectories, held_out = [], []
+            for path in args.trajectories_from:
+                more, more_held_out = load_trajectories(path)
+                trajectories, held_out = trajectories + more, held_out + more_held_out
+            print(f"loaded {len(trajectories)} trajectories (+ {len(held_out)} held out) from "
+                  f"{', '.join(map(str, args.trajectories_from))}")
         else:
             # The explorer as evaluation moves it; seeds far from evaluation's (0 ...).
             explorer_file = save_checkpoint(args.out / "trajectory_explorer.pt", dict(
@@ -598,6 +602,10 @@ def train(args: Args) -> Path:
             global_step += (args.trajectory_episodes + args.trajectory_val_episodes) * args.trajectory_steps
             print(f"recorded {len(trajectories)} + {len(held_out)} held-out trajectories of "
                   f"{args.trajectory_steps} steps in {time.perf_counter() - start:.0f} s")
+        shared = sorted({int(t["seed"]) for t in trajectories} & {int(t["seed"]) for t in held_out})
+        if shared:  # the same seed is the same object in the same pose: its score would not be held out
+            raise ValueError(f"{len(shared)} held-out trajectories share their seed with training ones (e.g. "
+                             f"{shared[0]}); expected held-out seeds the training trajectories do not use")
         if trajectory_step == 1:
             save_trajectories(trajectories_path, trajectories, held_out)
         prefixes = all_prefixes(trajectories)
