@@ -14,8 +14,9 @@ all-in-one     one network, 12 moves + 10 guesses    (the same network: a guess 
 tandem3d       the TANDEM3D explorer                 the co-trained TANDEM3D discriminator
 =============  ====================================  ============================================
 
-Weights live in ``assets/checkpoints/<method>_<noise>.pt`` (PPO-ICP reads TANDEM3D's explorer, Edge-ICP
-needs none).
+Weights live in ``assets/checkpoints/<method>_<noise>.pt``; Edge-ICP needs none.  PPO-ICP's file holds the
+TANDEM3D explorer (the same weights as ``tandem3d_<noise>.pt``'s explorer; the discriminator in it is the one
+TANDEM3D shipped with before its discriminator was fine-tuned, and ICP does not read it).
 """
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ METHODS = {m.name: m for m in [
            _paper((57.80, 133.4, 12.21, 27.10, 0.89), (59.22, 142.2, 10.43, 20.56, 0.83))),
     Method("edge-icp", "edge-follower", "icp", None,
            _paper((85.30, 126.7, 20.92, 16.75, 0.26), (93.77, 162.2, 19.84, 14.52, 0.26))),
-    Method("ppo-icp", "network", "icp", "tandem3d",
+    Method("ppo-icp", "network", "icp", "ppo-icp",
            _paper((117.4, 141.8, 16.95, 11.09, 0.13), (109.0, 126.4, 16.29, 9.550, 0.14))),
     Method("all-in-one", "network", "none", "all-in-one",
            _paper((118.3, 268.8, 6.613, 2.277, 0.13), (94.65, 162.9, 6.669, 2.114, 0.12))),

@@ -6,9 +6,10 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from conftest import make_env, requires_objects
-from tandem3d_ms.checkpoint import save_checkpoint
+from tandem3d_ms.checkpoint import load_checkpoint, save_checkpoint
 from tandem3d_ms.methods import METHODS
 from tandem3d_ms.models import Discriminator, Explorer
 from tandem3d_ms.recognition import AllInOneWrapper
@@ -175,3 +176,17 @@ def test_a_checkpoint_records_its_recovery_and_the_runner_moves_by_it_once_lost(
         observed = dict(lost, tip_pos=np.asarray(tip, dtype=np.float32))
         assert act(observed) == recovery_action(observed, 3)
     runner.env.close()
+
+
+@pytest.mark.parametrize("noise", ["low", "high"])
+def test_ppo_icp_moves_with_the_shipped_tandem3d_explorer(noise):
+    """PPO-ICP is the TANDEM3D explorer with ICP: its checkpoint's explorer must be TANDEM3D's, weight for weight,
+    and move as TANDEM3D's does."""
+    from tandem3d_ms.methods import checkpoint_path
+
+    ours = load_checkpoint(checkpoint_path("ppo-icp", noise), require=("explorer",))
+    tandem3d = load_checkpoint(checkpoint_path("tandem3d", noise), require=("explorer",))
+    assert ours["explorer"].keys() == tandem3d["explorer"].keys()
+    assert all(torch.equal(ours["explorer"][k], tandem3d["explorer"][k]) for k in tandem3d["explorer"])
+    for key in ("greedy", "recovery_after", "max_points", "explorer_recency", "explorer_counters"):
+        assert ours[key] == tandem3d[key], key
