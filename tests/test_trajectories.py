@@ -110,6 +110,17 @@ def test_trainer_fine_tunes_the_discriminator_on_trajectories_and_resumes(tmp_pa
     train(Args(**from_files))
     assert [int(t["seed"]) for t in load_trajectories(tmp_path / "from_files" / "trajectories.pt")[0]] == \
         [1_000_000, 1_000_001]
+    # --trajectory-interpolation: the same fine-tune, its weights then halfway back to where they started.
+    train(Args(**dict(from_files, out=tmp_path / "half", trajectory_interpolation=0.5)))
+    tuned = load_checkpoint(tmp_path / "from_files" / "latest.pt", require=("discriminator",))["discriminator"]
+    half = load_checkpoint(tmp_path / "half" / "latest.pt", require=("discriminator", "history"))
+    for key, value in half["discriminator"].items():
+        if value.is_floating_point():
+            assert torch.allclose(value, 0.5 * tuned[key] + 0.5 * start["discriminator"][key], atol=1e-6), key
+    assert [r["phase"] for r in json.loads(half["history"]) if r["phase"].startswith("trajectory")] == \
+        ["trajectory", "trajectory-interpolated"]
+    with pytest.raises(ValueError, match="--trajectory-interpolation=1.5"):
+        train(Args(out=tmp_path / "bad", trajectory_interpolation=1.5))
     leaky = save_trajectories(tmp_path / "leaky.pt", [], trajectories[:1])
     with pytest.raises(ValueError, match="share their seed"):
         train(Args(**dict(from_files, out=tmp_path / "leaky", trajectories_from=(*files, leaky))))

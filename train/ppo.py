@@ -127,6 +127,10 @@ class Args:
     trajectory_disc_steps: int = 2000
     """discriminator gradient steps on the trajectories' prefixes"""
     trajectory_learning_rate: float = 1e-4
+    trajectory_interpolation: float = 1.0
+    """after the last fine-tuning step the discriminator's weights become this share of the fine-tuned ones plus
+    the rest of those it started from (weight-space ensembling of a fine-tune with its start, WiSE-FT;
+    1: the fine-tuned weights alone)"""
     trajectory_eval_every: int = 250
     """fine-tuning steps between checkpoints (and held-out scores)"""
     trajectories_from: tuple[Path, ...] = ()
@@ -292,6 +296,8 @@ def train(args: Args) -> Path:
     for name in ("trajectory_episodes", "trajectory_val_episodes", "trajectory_disc_steps"):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}; expected 0 (none) or more")
+    if not 0.0 <= args.trajectory_interpolation <= 1.0:
+        raise ValueError(f"--trajectory-interpolation={args.trajectory_interpolation!r}; expected a share in [0, 1]")
     for name in ("trajectory_steps", "trajectory_eval_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)!r}; expected a positive number")
@@ -373,6 +379,7 @@ def train(args: Args) -> Path:
     dagger_path = args.out / "dagger.pt"
     dagger = DaggerBuffer(args.dagger_iterations * args.dagger_steps * args.num_envs, width, explorer.channels)
     start_round = trajectory_step = 1
+    trajectory_start = None  # the discriminator's weights before fine-tuning on trajectories
     trajectories_path, finetune_path = args.out / "trajectories.pt", args.out / "finetune.pt"
     resume_ppo = args.resume and checkpoint_path.is_file()
     def restore(path, progress_key):
@@ -397,7 +404,8 @@ def train(args: Args) -> Path:
             demos = load_demonstrations(demo_path)
         print(f"resumed from {checkpoint_path} at iteration {start_iteration - 1}, step {global_step}")
     elif args.resume and finetune_path.is_file():
-        trajectory_step = int(restore(finetune_path, "trajectory_step")["trajectory_step"]) + 1
+        data = restore(finetune_path, "trajectory_step")
+        trajectory_step, trajectory_start = int(data["trajectory_step"]) + 1, data["trajectory_start"]
         start_round = args.dagger_iterations + 1  # the DAgger rounds, if any, came before
         demos = load_demonstrations(demo_path) if demo_path.is_file() else []
         print(f"resumed from {finetune_path} at fine-tuning step {trajectory_step - 1}")
@@ -620,6 +628,19 @@ def train(args: Args) -> Path:
             sources.append((args.demo_fraction, draw_demo))
         for group in disc_optimizer.param_groups:
             group["lr"] = args.trajectory_learning_rate
+        if trajectory_start is None:
+            trajectory_start = {k: v.clone() for k, v in discriminator.state_dict().items()}
+
+        def score_row(step, **row):
+            """A progress row of the fine-tune, with the held-out scores; and their text."""
+            row = {**dict(phase="trajectory", iteration=step, global_step=global_step, wall_time=round(elapsed, 1)), **row}
+            if not held_out:
+                return row, ""
+            score = stopping_summary(discriminator, held_out, args.threshold, args.max_points)
+            row.update(episodes=score["episodes"], success_rate=score["success_rate"],
+                       episode_length=score["actions_mean"])
+            return row, f", held out: success {score['success_rate']:.3f}, #actions {score['actions_mean']:.1f}"
+
         losses = []
         for step in range(trajectory_step, args.trajectory_disc_steps + 1):
             losses.append(discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources)))
@@ -628,19 +649,20 @@ def train(args: Args) -> Path:
                 losses = []
                 elapsed += time.perf_counter() - start
                 start = time.perf_counter()
-                row = dict(phase="trajectory", iteration=step, global_step=global_step, wall_time=round(elapsed, 1),
-                           disc_accuracy=disc_accuracy, disc_loss=disc_loss)
-                scores = ""
-                if held_out:  # the discriminator as the stopper of the held-out episodes
-                    score = stopping_summary(discriminator, held_out, args.threshold, args.max_points)
-                    row.update(episodes=score["episodes"], success_rate=score["success_rate"],
-                               episode_length=score["actions_mean"])
-                    scores = (f", held out: success {score['success_rate']:.3f}, #actions "
-                              f"{score['actions_mean']:.1f}")
+                row, scores = score_row(step, disc_accuracy=disc_accuracy, disc_loss=disc_loss)
                 log_row(row)
                 print(f"discriminator fine-tuning {step}/{args.trajectory_disc_steps}: loss {disc_loss:.3f}, "
                       f"accuracy {disc_accuracy:.2f}{scores}")
-                rng = save_state(finetune_path, rng, trajectory_step=step)
+                if step == args.trajectory_disc_steps and args.trajectory_interpolation < 1.0:
+                    # Before the last save, so that a run killed in between redoes it on resuming.
+                    share = args.trajectory_interpolation
+                    discriminator.load_state_dict({
+                        k: share * v + (1.0 - share) * trajectory_start[k] if v.is_floating_point() else v
+                        for k, v in discriminator.state_dict().items()})
+                    row, scores = score_row(step, phase="trajectory-interpolated")
+                    log_row(row)
+                    print(f"discriminator weights: {share} x fine-tuned + {1.0 - share:g} x its start{scores}")
+                rng = save_state(finetune_path, rng, trajectory_step=step, trajectory_start=trajectory_start)
         send_discriminator()
     if not resume_ppo and (demos or args.warm_start_steps > 0 or args.dagger_iterations > 0 or fine_tune):
         # The warm-started networks, reusable with --init.
