@@ -72,13 +72,18 @@ def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tm
     # A second run keeps every finished cell instead of evaluating it again.
     make_table(list(METHODS), ["low", "high"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
     assert capsys.readouterr().out.count(" kept (") == 2 * len(METHODS)
-    # A retrained checkpoint makes its cells stale: they run again, the others are kept.
+    # A retrained checkpoint makes its cells stale: they run again, the others are kept (PPO-ICP reads its own
+    # file, ppo-icp_low.pt, which holds the TANDEM3D explorer).
     from tandem3d_ms.checkpoint import export_weights
     export_weights(tmp_path / "tandem3d_low.pt", tmp_path / "tandem3d_low.pt", recovery_after=5)
     make_table(["tandem3d", "ppo-icp", "random-walk"], ["low"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
     printed = capsys.readouterr().out
-    assert "random-walk    low   kept (" in printed and printed.count(" kept (") == 1
+    assert "tandem3d       low   success" in printed and printed.count(" kept (") == 2
+    assert "ppo-icp        low   kept (" in printed and "random-walk    low   kept (" in printed
     assert json.loads((tmp_path / "results" / "table1_cells" / "tandem3d_low.json").read_text())["recovery_after"] == 5
+    export_weights(tmp_path / "ppo-icp_low.pt", tmp_path / "ppo-icp_low.pt", recovery_after=5)
+    make_table(["ppo-icp"], ["low"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
+    assert "ppo-icp        low   success" in capsys.readouterr().out
     sweep = noise_sweep(2, seed=1, out=tmp_path / "results", contact=(0.00025, 0.024), localization=(0.01,), **kwargs)
     for method in ("tandem3d", "edge-follower"):
         assert [p["value"] for p in sweep["results"][method]["contact_prob"]] == [0.00025, 0.024]
