@@ -125,7 +125,8 @@ class Args:
     """more trajectories (other seeds), held out: the discriminator's success rate and #actions as the episode's
     stopper on them are logged as it fine-tunes (phase "trajectory" in progress.csv)"""
     trajectory_disc_steps: int = 2000
-    """discriminator gradient steps on the trajectories' prefixes"""
+    """discriminator gradient steps on the trajectories' prefixes (--synthetic-fraction and --demo-fraction of each
+    batch still come from synthetic touches and demonstrations; 0 for the trajectories alone)"""
     trajectory_learning_rate: float = 1e-4
     trajectory_interpolation: float = 1.0
     """after the last fine-tuning step the discriminator's weights become this share of the fine-tuned ones plus
