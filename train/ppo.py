@@ -484,12 +484,17 @@ def train(args: Args) -> Path:
                                                 args.max_points)
             buffer.add(clouds, cloud_mask, labels[fresh])
 
-    def discriminator_updates(count):
-        sources = [(1.0, lambda n: buffer.sample(generator, n))]
+    def batch_sources(draw):
+        """`mixed_batch`'s sources: `draw` (n -> a batch) fills what the synthetic and demonstration shares leave."""
+        sources = [(1.0, draw)]
         if sampler is not None and args.synthetic_fraction > 0:
             sources.append((args.synthetic_fraction, draw_synthetic))
         if has_clouds(demos) and args.demo_fraction > 0:
             sources.append((args.demo_fraction, draw_demo))
+        return sources
+
+    def discriminator_updates(count):
+        sources = batch_sources(lambda n: buffer.sample(generator, n))
         stats = [discriminator_step(discriminator, disc_optimizer, *mixed_batch(sources)) for _ in range(count)]
         return tuple(map(float, np.mean(stats, axis=0))) if stats else (float("nan"), float("nan"))
 
@@ -515,17 +520,20 @@ def train(args: Args) -> Path:
         with open(csv_path, "w", newline="") as f:
             csv.writer(f).writerow(fields)
 
+    def networks():
+        """The networks and what evaluation needs to run them: the common part of every checkpoint written here."""
+        return dict(explorer=explorer.state_dict(), discriminator=discriminator.state_dict(), noise=args.noise,
+                    threshold=args.threshold, max_points=args.max_points, explorer_recency=args.recency,
+                    explorer_counters=args.counters, num_actions=num_actions)
+
     def save_state(path, rng, **progress):
         """Write everything a resumed run needs, atomically; returns the numpy generator to go on with."""
         numpy_seed = int(rng.integers(2**31))
         save_checkpoint(path, dict(
-            explorer=explorer.state_dict(), discriminator=discriminator.state_dict(),
-            optimizer=optimizer.state_dict(), disc_optimizer=disc_optimizer.state_dict(), buffer=buffer.state(),
-            generator=generator.get_state(), torch_rng=torch.get_rng_state(), numpy_seed=numpy_seed,
-            global_step=global_step, elapsed=elapsed, history=json.dumps(history),
-            args=json.dumps({k: str(v) for k, v in vars(args).items()}), noise=args.noise, threshold=args.threshold,
-            max_points=args.max_points, explorer_recency=args.recency, explorer_counters=args.counters,
-            num_actions=num_actions, **progress))
+            **networks(), optimizer=optimizer.state_dict(), disc_optimizer=disc_optimizer.state_dict(),
+            buffer=buffer.state(), generator=generator.get_state(), torch_rng=torch.get_rng_state(),
+            numpy_seed=numpy_seed, global_step=global_step, elapsed=elapsed, history=json.dumps(history),
+            args=json.dumps({k: str(v) for k, v in vars(args).items()}), **progress))
         return np.random.default_rng(numpy_seed)  # a resumed run continues from the same numpy state
 
     if not resume_ppo and start_round <= args.dagger_iterations:
@@ -598,10 +606,8 @@ def train(args: Args) -> Path:
                   f"{', '.join(map(str, args.trajectories_from))}")
         else:
             # The explorer as evaluation moves it; seeds far from evaluation's (0 ...).
-            explorer_file = save_checkpoint(args.out / "trajectory_explorer.pt", dict(
-                explorer=explorer.state_dict(), discriminator=discriminator.state_dict(), noise=args.noise,
-                threshold=args.threshold, max_points=args.max_points, explorer_recency=args.recency,
-                explorer_counters=args.counters, num_actions=num_actions, greedy=True, recovery_after=20))
+            explorer_file = save_checkpoint(args.out / "trajectory_explorer.pt",
+                                            dict(networks(), greedy=True, recovery_after=20))
             first = TRAJECTORY_SEED + args.seed * 100_000
             record = lambda episodes, seed: record_trajectories(  # noqa: E731
                 explorer_file, episodes, args.trajectory_steps, seed, args.num_envs, args.noise, progress=True,
@@ -621,12 +627,8 @@ def train(args: Args) -> Path:
         if len(prefixes) == 0:
             raise ValueError(f"the {len(trajectories)} trajectories hold no reading; record more or longer ones "
                              f"(--trajectory-episodes, --trajectory-steps={args.trajectory_steps})")
-        sources = [(1.0, lambda n: prefix_batch(trajectories, prefixes[rng.integers(len(prefixes), size=n)],
-                                                args.max_points, rng))]
-        if sampler is not None and args.synthetic_fraction > 0:
-            sources.append((args.synthetic_fraction, draw_synthetic))
-        if has_clouds(demos) and args.demo_fraction > 0:
-            sources.append((args.demo_fraction, draw_demo))
+        sources = batch_sources(lambda n: prefix_batch(trajectories, prefixes[rng.integers(len(prefixes), size=n)],
+                                                       args.max_points, rng))
         for group in disc_optimizer.param_groups:
             group["lr"] = args.trajectory_learning_rate
         if trajectory_start is None:
@@ -667,11 +669,7 @@ def train(args: Args) -> Path:
         send_discriminator()
     if not resume_ppo and (demos or args.warm_start_steps > 0 or args.dagger_iterations > 0 or fine_tune):
         # The warm-started networks, reusable with --init.
-        save_checkpoint(args.out / "pretrained.pt", dict(explorer=explorer.state_dict(),
-                                                         discriminator=discriminator.state_dict(),
-                                                         noise=args.noise, threshold=args.threshold,
-                                                         max_points=args.max_points, explorer_recency=args.recency,
-                                                         explorer_counters=args.counters, num_actions=num_actions))
+        save_checkpoint(args.out / "pretrained.pt", networks())
     obs, _ = envs.reset(seed=[args.seed * 1000 + start_iteration * 100 + i for i in range(args.num_envs)])
     next_done = torch.zeros(args.num_envs)
     points_buf = torch.zeros(args.num_steps, args.num_envs, width, explorer.channels)
