@@ -174,29 +174,40 @@ class EpisodeRunner:
 
         return act
 
-    def run(self, seed: int) -> dict:
-        """One episode: object_id, prediction, success, terminated (by the method's own decision), actions,
-        points."""
+    def play(self, seed: int) -> tuple[dict, bool, dict]:
+        """One episode to its end: the last observation, whether the method's own decision ended it
+        (terminated, not truncated), and the last info."""
         obs, _ = self.env.reset(seed=seed)
         act = self.explorer(seed)
         while True:
             obs, _, terminated, truncated, info = self.env.step(act(obs))
             if terminated or truncated:
-                return dict(seed=seed, object_id=int(info["object_id"]), prediction=int(info["prediction"]),
-                            success=bool(info["success"]), terminated=bool(terminated),
-                            actions=int(info["count_steps"]), points=int(info["num_readings"]))
+                return obs, bool(terminated), info
+
+    def run(self, seed: int) -> dict:
+        """One episode: object_id, prediction, success, terminated (by the method's own decision), actions,
+        points."""
+        _, terminated, info = self.play(seed)
+        return dict(seed=seed, object_id=int(info["object_id"]), prediction=int(info["prediction"]),
+                    success=bool(info["success"]), terminated=terminated, actions=int(info["count_steps"]),
+                    points=int(info["num_readings"]))
 
 
 _RUNNER: EpisodeRunner | None = None  # the worker process's runner, built by its first episode
 
 
-def _run_episode(spec: EpisodeSpec, seed: int) -> dict:
+def worker_runner(spec: EpisodeSpec) -> EpisodeRunner:
+    """This worker process's runner for `spec`, built on first use (and again for another spec)."""
     # Built here rather than in a pool initializer, so that an error (a missing asset, a bad checkpoint)
     # comes back as this episode's exception instead of a worker that dies and is restarted forever.
     global _RUNNER
     if _RUNNER is None or _RUNNER.spec != spec:
         _RUNNER = EpisodeRunner(spec)
-    return _RUNNER.run(seed)
+    return _RUNNER
+
+
+def _run_episode(spec: EpisodeSpec, seed: int) -> dict:
+    return worker_runner(spec).run(seed)
 
 
 def spec_key(spec: EpisodeSpec) -> str:

@@ -29,23 +29,16 @@ NEVER = 1.0  # a threshold no confidence passes: the recording runs to its step 
 
 
 def _trajectory(spec, seed: int) -> dict:
-    from tandem3d_ms import methods
+    from tandem3d_ms.methods import worker_runner
 
-    if methods._RUNNER is None or methods._RUNNER.spec != spec:
-        methods._RUNNER = methods.EpisodeRunner(spec)
-    runner = methods._RUNNER
-    obs, _ = runner.env.reset(seed=seed)
-    act = runner.explorer(seed)
-    while True:
-        obs, _, terminated, truncated, info = runner.env.step(act(obs))
-        if terminated or truncated:
-            count = int(obs["num_readings"])
-            if count >= len(obs["readings"]):
-                raise ValueError(f"a trajectory of {info['count_steps']} steps gave {count} readings, more than the "
-                                 f"env keeps ({len(obs['readings'])}); record fewer steps")
-            return dict(seed=seed, label=int(info["object_id"]), steps=int(info["count_steps"]),
-                        readings=np.array(obs["readings"][:count], np.float32),
-                        reading_steps=np.array(obs["reading_steps"][:count], np.int64))
+    obs, _, info = worker_runner(spec).play(seed)
+    count = int(obs["num_readings"])
+    if count >= len(obs["readings"]):
+        raise ValueError(f"a trajectory of {info['count_steps']} steps gave {count} readings, more than the "
+                         f"env keeps ({len(obs['readings'])}); record fewer steps")
+    return dict(seed=seed, label=int(info["object_id"]), steps=int(info["count_steps"]),
+                readings=np.array(obs["readings"][:count], np.float32),
+                reading_steps=np.array(obs["reading_steps"][:count], np.int64))
 
 
 def record_trajectories(checkpoint: str | Path, episodes: int, steps: int = 100, seed: int = 0,
