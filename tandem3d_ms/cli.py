@@ -164,11 +164,16 @@ class Render:
     object_dir: Optional[str] = None
 
 
+def _noise_overrides(args) -> dict:
+    """The --contact-prob / --localization-mean a command was given (the preset's values otherwise)."""
+    return {k: v for k, v in (("contact_prob", args.contact_prob), ("localization_mean", args.localization_mean))
+            if v is not None}
+
+
 def run_eval(args: Eval) -> dict:
     from tandem3d_ms.evaluate import evaluate, print_summary, write_json
 
-    extra = {k: v for k, v in (("contact_prob", args.contact_prob), ("localization_mean", args.localization_mean))
-             if v is not None}
+    extra = _noise_overrides(args)
     summary = evaluate(args.checkpoint, noise=args.noise, episodes=args.episodes, seed=args.seed,
                        num_envs=args.num_envs, object_dir=args.object_dir, greedy=args.greedy,
                        recovery_after=args.recovery_after, max_episode_steps=args.max_episode_steps, **extra)
@@ -285,8 +290,7 @@ def record(args: Trajectories) -> Path:
 
     checkpoint = args.checkpoint or checkpoint_path("tandem3d", args.noise if args.noise != "none" else "low")
     workers = args.num_envs or os.cpu_count() or 1
-    extra = {k: v for k, v in (("contact_prob", args.contact_prob), ("localization_mean", args.localization_mean))
-             if v is not None}
+    extra = _noise_overrides(args)
     trajectories = record_trajectories(checkpoint, args.episodes, args.steps, args.seed, workers, args.noise,
                                        progress=True, object_dir=args.object_dir, **extra)
     held_out_seed = args.seed + args.episodes if args.held_out_seed is None else args.held_out_seed
