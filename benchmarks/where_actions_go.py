@@ -40,6 +40,9 @@ class Args:
     """with --contour-expert: its slide between top probes"""
     readings_per_level: int = 8
     """with --contour-expert: side readings before it goes a level lower"""
+    back_off: bool = True
+    """with --contour-expert: lift off a top, or back off a side, after every reading (``--no-back-off``: the
+    trainer's ``--no-expert-back-off``)"""
 
 
 def trace_episode(runner, seed: int, expert: dict | None = None) -> tuple[int, list[tuple[int, int, int, float]]]:
@@ -63,7 +66,8 @@ def main(args: Args) -> None:
 
     spec, _ = method_spec(args.method, args.noise, checkpoint=args.checkpoint)
     runner = EpisodeRunner(spec)
-    expert = dict(slide_steps=args.slide_steps, readings_per_level=args.readings_per_level) if args.contour_expert else None
+    expert = dict(slide_steps=args.slide_steps, readings_per_level=args.readings_per_level,
+                  back_off=args.back_off) if args.contour_expert else None
     episodes = [trace_episode(runner, args.seed + i, expert) for i in range(args.episodes)]
 
     ends = np.array([trace[-1][0] for _, trace in episodes])

@@ -64,17 +64,20 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | Path
 
 
 WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "explorer_recency", "explorer_counters",
-               "num_actions", "greedy", "recovery_after", "iteration", "global_step", "elapsed", "args", "history")
+               "num_actions", "greedy", "recovery_after", "recovery_unstick", "iteration", "global_step", "elapsed", "args", "history")
 
 
 def export_weights(source: str | Path, target: str | Path, discriminator_only: bool = False,
-                   greedy: bool | None = None, recovery_after: int | None = None) -> Path:
+                   greedy: bool | None = None, recovery_after: int | None = None,
+                   recovery_unstick: bool | None = None) -> Path:
     """A shippable checkpoint: the networks and the run's record, without optimiser state or data buffers
     (and without the explorer, with `discriminator_only`).  `greedy` records how the explorer picks its
     moves when evaluated: its most likely move (True) or one sampled from its policy (False, the default
     of a checkpoint without the key); None keeps the source's.  `recovery_after` records after how many
     steps without a reading the finger goes back to the object (``explorers.recovery_action``; 0: never);
-    None keeps the source's."""
+    None keeps the source's.  `recovery_unstick` records that the recovery also backs off after a move
+    that touched at once and steps away from the object on its way up (``explorers.recovery_action``); None
+    keeps the source's (a checkpoint without the key: it does not)."""
     from tandem3d_ms.methods import check_recovery_after
 
     recovery_after = check_recovery_after(recovery_after)
@@ -85,5 +88,7 @@ def export_weights(source: str | Path, target: str | Path, discriminator_only: b
         data.pop("recovery_after", None)
     elif recovery_after is not None:
         data["recovery_after"] = recovery_after
+    if recovery_unstick is not None:
+        data["recovery_unstick"] = bool(recovery_unstick)
     keys = [k for k in WEIGHT_KEYS if not (discriminator_only and k == "explorer")]
     return save_checkpoint(target, {k: data[k] for k in keys if k in data})

@@ -245,13 +245,16 @@ class Export:
     recovery_after: Optional[int] = None
     """record after how many steps without a new reading evaluation sends the finger back to the object
     (``explorers.recovery_action``); 0: never; default: keep the source's"""
+    recovery_unstick: Optional[bool] = None
+    """record that the recovery also backs off after a move that touched at once and steps away from the object
+    on its way up (``explorers.recovery_action``); default: keep the source's"""
 
 
 def export(args: Export) -> Path:
     from tandem3d_ms.checkpoint import export_weights
 
     path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only, greedy=args.greedy,
-                          recovery_after=args.recovery_after)
+                          recovery_after=args.recovery_after, recovery_unstick=args.recovery_unstick)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     return path
 

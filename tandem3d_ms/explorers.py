@@ -343,23 +343,30 @@ class ContourExplorer:
     * on top (normal up): lift, slide `slide_steps` along a horizontal direction (turned by 90 degrees every
       3 top readings in a row, in case a slide is blocked), probe down; once a probe misses, go down to
       `drop` below that top reading and press back towards the object;
-    * on a side: back off along the normal, one step along the tangent (counter-clockwise seen from above),
-      then press against the normal, turning the press by 90 degrees every 2 misses; every
+    * on a side: back off along the normal, `tangent_steps` steps along the tangent (counter-clockwise seen
+      from above), then press against the normal, turning the press by 90 degrees every 2 misses; every
       `readings_per_level`-th side reading it goes `drop` lower instead of along the tangent;
     * lost (`lost_after` presses without a touch): back towards the readings' centre, rising every 4th move,
       then down.
+
+    With ``back_off=False`` it skips the lift off a top and the back-off from a side, sliding on from where the
+    touch left it (1-2 mm from the surface), except after a reading that came one step after the one before
+    it; one move fewer per reading.
 
     With probability `epsilon` a move is a uniformly random translation instead (demonstrations that visit
     more states).
     """
 
     def __init__(self, seed: int | None = None, drop: float = 0.02, slide_steps: int = 2, readings_per_level: int = 8,
-                 lost_after: int = 8, epsilon: float = 0.0):
+                 lost_after: int = 8, epsilon: float = 0.0, tangent_steps: int = 1, back_off: bool = True):
         if not 0.0 <= epsilon <= 1.0:
             raise ValueError(f"epsilon={epsilon!r}; expected a probability in [0, 1]")
         self.rng = np.random.default_rng(seed)
         self.drop, self.slide_steps, self.readings_per_level = drop, slide_steps, readings_per_level
-        self.lost_after, self.epsilon = lost_after, epsilon
+        if isinstance(tangent_steps, bool) or not isinstance(tangent_steps, (int, np.integer)) or tangent_steps < 1:
+            raise ValueError(f"tangent_steps={tangent_steps!r}; expected a positive integer")
+        self.lost_after, self.epsilon, self.tangent_steps = lost_after, epsilon, int(tangent_steps)
+        self.back_off = bool(back_off)
 
     def reset(self) -> None:
         pass
@@ -379,29 +386,36 @@ class ContourExplorer:
         reading, tip = readings[-1], np.asarray(obs["tip_pos"], dtype=float)
         age = int(obs["steps"]) - int(np.asarray(obs["reading_steps"])[count - 1])
         sides, tops = contour_counts(readings)
+        # A touch leaves the finger 1-2 mm from the surface, which a move along it mostly keeps (a convex
+        # surface recedes): it needs no backing off first, unless the newest reading came one step after the
+        # one before it, from a move along the surface that touched at once and went (almost) nowhere.
+        steps = np.asarray(obs["reading_steps"])
+        back = self.back_off or (count >= 2 and int(steps[count - 1]) - int(steps[count - 2]) == 1)
         if reading[5] >= SIDE_NORMAL_Z:
-            return self._off_the_top(readings, reading, tip, age, tops)
+            return self._off_the_top(readings, reading, tip, age, tops, back)
         normal = reading[3:5] / max(float(np.linalg.norm(reading[3:5])), 1e-9)
         normal = np.array([normal[0], normal[1], 0.0]) if np.linalg.norm(reading[3:5]) > 1e-6 else np.array([1.0, 0, 0])
-        if age == 0:
+        if back and age == 0:
             return _horizontal_action(normal)  # back off
+        age -= int(back)
         down_steps = int(round(self.drop / 0.01)) if sides % self.readings_per_level == 0 else 0
         if down_steps:  # this level is done: down instead of along the tangent
-            if age <= down_steps:
+            if age < down_steps:
                 return DOWN
-            presses = age - down_steps - 1
+            presses = age - down_steps
         else:
-            if age == 1:
+            if age < self.tangent_steps:
                 return _horizontal_action(_turn(normal, 1))
-            presses = age - 2
+            presses = age - self.tangent_steps
         if presses >= self.lost_after:
             return self._back_to_the_object(readings, tip, presses - self.lost_after)
         return _horizontal_action(_turn(-normal, presses // 2))
 
-    def _off_the_top(self, readings, reading, tip, age, tops) -> int:
+    def _off_the_top(self, readings, reading, tip, age, tops, back: bool) -> int:
         slide = _turn(np.array([1.0, 0.0, 0.0]), (tops - 1) // 3)
-        if age == 0:
+        if back and age == 0:
             return UP
+        age += 1 - int(back)  # the schedule below counts from the lift
         if age <= self.slide_steps:
             return _horizontal_action(slide)
         if age == self.slide_steps + 1:
@@ -432,7 +446,7 @@ EXPLORERS["contour"] = ContourExplorer
 START_HEIGHT = float(START_QPOS[2])
 
 
-def recovery_action(obs: dict, lost_after: int) -> int | None:
+def recovery_action(obs: dict, lost_after: int, unstick: bool = False) -> int | None:
     """The move back to the object once `lost_after` steps have passed without a new reading, else None.
 
     A network explorer reads a reading's age through features that saturate (``models.explorer_counters``
@@ -442,13 +456,35 @@ def recovery_action(obs: dict, lost_after: int) -> int | None:
     searching around a point where there is nothing.  The way back: up to the start height, over to the
     centre column, then down it until the next reading (the object covers the centre column), after which
     the explorer has a real reading to work from again.
+
+    With `unstick`, two more moves are taken whatever the explorer would do, both for a finger pressed where
+    it cannot go:
+
+    * a reading one step after the one before it (a move that touched at once, e.g. pressing again on the
+      spot it just touched) is followed by backing off (up from a top, along the normal from a side), as the
+      expert does; without it a network explorer that misses that move can press on one spot for hundreds
+      of steps, a reading each, and the recovery never starts;
+    * every 4th move of the way up steps horizontally away from the readings' centre instead: a finger
+      whose mount rests against a wall beside it (1-2 mm away counts as a touch) is blocked going up along
+      it, and would press up there for the rest of the episode.
     """
     count = int(obs["num_readings"])
-    if count == 0 or int(obs["steps"]) - int(np.asarray(obs["reading_steps"])[count - 1]) < lost_after:
+    if count == 0:
+        return None
+    steps = np.asarray(obs["reading_steps"])
+    age = int(obs["steps"]) - int(steps[count - 1])
+    if unstick and age == 0 and count >= 2 and int(steps[count - 1]) - int(steps[count - 2]) == 1:
+        newest = np.asarray(obs["readings"], dtype=float)[count - 1]
+        return UP if newest[5] >= SIDE_NORMAL_Z else _horizontal_action(np.array([newest[3], newest[4], 0.0]))
+    if age < lost_after:
         return None
     tip = np.asarray(obs["tip_pos"], dtype=float)
     if np.linalg.norm(tip[:2]) <= 0.01:
         return DOWN
     if tip[2] < START_HEIGHT - 0.005:  # up first, so that the way over the object is free
+        if unstick and (age - lost_after) % 4 == 3:
+            away = tip[:2] - np.asarray(obs["readings"], dtype=float)[:count, :2].mean(0)
+            if np.linalg.norm(away) > 1e-6:
+                return _horizontal_action(np.array([away[0], away[1], 0.0]))
         return UP
     return _horizontal_action(-tip)

@@ -94,6 +94,9 @@ class EpisodeSpec:
     env_kwargs: tuple[tuple[str, object], ...]
     recovery_after: int | None = None
     """a network explorer's steps without a reading before ``explorers.recovery_action`` takes over (None: never)"""
+    recovery_unstick: bool = False
+    """the recovery also backs off after a move that touched at once and steps away from the object on its way
+    up (``explorers.recovery_action``)"""
 
 
 def episode_spec(method: str, checkpoint: str | Path | None, data: dict, threshold: float | None = None,
@@ -109,7 +112,7 @@ def episode_spec(method: str, checkpoint: str | Path | None, data: dict, thresho
     recovery_after = check_recovery_after(recovery_after)
     return EpisodeSpec(method, None if checkpoint is None else str(checkpoint), threshold,
                        int(data.get("max_points", MAX_POINTS)), greedy, tuple(sorted(env_kwargs.items())),
-                       recovery_after or None)
+                       recovery_after or None, bool(recovery_after) and bool(data.get("recovery_unstick", False)))
 
 
 def check_recovery_after(recovery_after) -> int | None:
@@ -161,7 +164,7 @@ class EpisodeRunner:
 
         def act(obs: dict) -> int:
             if self.spec.recovery_after is not None:
-                move = recovery_action(obs, self.spec.recovery_after)
+                move = recovery_action(obs, self.spec.recovery_after, self.spec.recovery_unstick)
                 if move is not None:
                     return move
             points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, self.spec.max_points,
@@ -220,6 +223,8 @@ def spec_key(spec: EpisodeSpec) -> str:
     fields = (spec.method, digest, spec.threshold, spec.max_points, spec.greedy, spec.env_kwargs)
     if spec.recovery_after is not None:  # only then, so journals from before the field keep their key
         fields += (spec.recovery_after,)
+    if spec.recovery_unstick:  # likewise
+        fields += ("unstick",)
     spec_text = repr(fields)
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 
@@ -349,6 +354,7 @@ def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000
     noise_kwargs = {k: float(env_kwargs[k]) for k in ("contact_prob", "localization_mean") if k in env_kwargs}
     summary.update(method=run_spec.method, checkpoint=None if path is None else _shown(path),
                    noise=env_kwargs["noise"], seed=seed, num_envs=num_envs, threshold=run_spec.threshold,
-                   greedy=run_spec.greedy, recovery_after=run_spec.recovery_after, spec_key=spec_key(run_spec),
+                   greedy=run_spec.greedy, recovery_after=run_spec.recovery_after,
+                   recovery_unstick=run_spec.recovery_unstick, spec_key=spec_key(run_spec),
                    **noise_kwargs)
     return summary

@@ -114,6 +114,29 @@ def test_trainer_refuses_inconsistent_warm_start_switches(tmp_path):
         train(Args(out=tmp_path, bc_steps=10, demo_episodes=0))
     with pytest.raises(ValueError, match="explorer='wander'"):
         record_demonstrations(1, explorer="wander")
+    with pytest.raises(ValueError, match="expert-tangent-steps=0"):
+        train(Args(out=tmp_path, expert_tangent_steps=0))
+
+
+@requires_objects
+def test_demonstrations_move_as_the_expert_they_are_asked_for():
+    """Demonstrations of the sliding expert (what the trainer's --no-expert-back-off records) replay as its
+    moves (no random moves here), which are not the backing-off expert's."""
+    demo = record_demonstrations(1, steps=60, num_workers=1, seed=2, noise="none", explorer="contour",
+                                 explorer_kwargs=dict(epsilon=0.0, back_off=False))[0]
+    sliding, backing = ContourExplorer(back_off=False), ContourExplorer()
+    agree = {True: 0, False: 0}
+    for t in range(60):
+        count = int(demo["counts"][t])
+        readings = np.zeros((64, 6), np.float32)
+        readings[:count] = demo["readings"][:count]
+        steps = np.zeros(64, np.int64)
+        steps[:count] = demo["reading_steps"][:count]
+        obs = dict(readings=readings, num_readings=np.int32(count), tip_pos=demo["tip_pos"][t],
+                   reading_steps=steps, steps=np.int32(t))
+        agree[True] += backing.expert_action(obs) == demo["actions"][t]
+        agree[False] += sliding.expert_action(obs) == demo["actions"][t]
+    assert agree[False] == 60 and agree[True] < 60, agree
 
 
 @requires_objects
@@ -289,6 +312,28 @@ def test_the_recovery_waits_for_its_steps_then_goes_up_over_and_down_the_centre_
     assert recovery_action(_lost_obs([0.004, 0.005, 0.1], 20), lost_after=20) == DOWN
 
 
+def test_the_unsticking_recovery_backs_off_a_repeated_touch_and_steps_away_on_its_way_up():
+    from tandem3d_ms.explorers import START_HEIGHT, UP, recovery_action
+
+    def obs(reading_steps, steps, normal, tip=(0.05, 0.0, 0.1)):
+        readings = np.zeros((8, 6), np.float32)
+        readings[:2, :3] = [[0.03, 0.0, 0.1], [0.03, 0.01, 0.1]]
+        readings[:2, 3:] = normal
+        return dict(readings=readings, num_readings=np.int32(2), steps=np.int32(steps),
+                    reading_steps=np.array(reading_steps + [0] * 6), tip_pos=np.asarray(tip, np.float32))
+
+    # A touch one step after the one before: back off (-y off a side facing -y, up off a top), at once.
+    assert recovery_action(obs([11, 12], 12, [0, -1, 0]), lost_after=20, unstick=True) == 3
+    assert recovery_action(obs([11, 12], 12, [0, 0, 1]), lost_after=20, unstick=True) == UP
+    assert recovery_action(obs([11, 12], 12, [0, -1, 0]), lost_after=20) is None  # not asked to
+    assert recovery_action(obs([10, 12], 12, [0, -1, 0]), lost_after=20, unstick=True) is None  # not repeated
+    assert recovery_action(obs([11, 12], 13, [0, -1, 0]), lost_after=20, unstick=True) is None  # backed off
+    # Lost: up, and every 4th move away (+x) from the readings' centre, until the start height.
+    moves = [recovery_action(obs([10, 12], 32 + k, [0, -1, 0]), lost_after=20, unstick=True) for k in range(8)]
+    assert moves == [UP, UP, UP, 0, UP, UP, UP, 0]
+    assert recovery_action(obs([10, 12], 35, [0, -1, 0], tip=(0.05, 0.0, START_HEIGHT)), 20, unstick=True) == 1
+
+
 @requires_objects
 @pytest.mark.parametrize("object_id", [0, 3])
 def test_a_finger_that_lost_the_object_is_brought_back_to_a_touch_on_its_surface(env, object_id):
@@ -321,3 +366,56 @@ def test_a_finger_that_lost_the_object_is_brought_back_to_a_touch_on_its_surface
     reading = np.asarray(obs["readings"])[count]
     _, distance, _ = trimesh.proximity.closest_point(mesh, reading[None, :3])
     assert distance[0] < 2e-3
+
+
+def _side_obs(reading_steps: list[int], steps: int) -> dict:
+    """Two side readings on a wall facing +x (the newest last), the finger 1 cm out from it."""
+    readings = np.zeros((8, 6), np.float32)
+    readings[:2] = [[0.03, 0.0, 0.05, 1.0, 0.0, 0.0], [0.03, 0.01, 0.05, 1.0, 0.0, 0.0]]
+    return dict(readings=readings, num_readings=np.int32(2), tip_pos=np.array([0.04, 0.01, 0.05], np.float32),
+                reading_steps=np.array(reading_steps + [0] * 6), steps=np.int32(steps))
+
+
+def test_the_contour_expert_backs_off_only_where_it_has_to():
+    backing, sliding = ContourExplorer(), ContourExplorer(back_off=False)
+    # Just touched, two steps after the reading before: backing off (+x) or straight along the wall (+y).
+    assert backing.expert_action(_side_obs([10, 12], 12)) == 0
+    assert sliding.expert_action(_side_obs([10, 12], 12)) == 2
+    # Then the press against the wall (-x) comes one move sooner without the back-off.
+    assert backing.expert_action(_side_obs([10, 12], 14)) == 1
+    assert sliding.expert_action(_side_obs([10, 12], 13)) == 1
+    # A reading one step after the one before: the slide touched at once, so it backs off first too.
+    assert sliding.expert_action(_side_obs([11, 12], 12)) == 0
+    assert sliding.expert_action(_side_obs([11, 12], 13)) == 2
+    two = ContourExplorer(back_off=False, tangent_steps=2)
+    assert [two.expert_action(_side_obs([10, 12], s)) for s in (12, 13, 14)] == [2, 2, 1]
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="tangent_steps"):
+            ContourExplorer(tangent_steps=bad)
+
+
+@requires_objects
+def test_the_sliding_contour_expert_reads_more_per_move_and_never_sticks(env):
+    counts = {}
+    for back_off in (True, False):
+        expert = ContourExplorer(back_off=back_off)
+        obs, _ = env.reset(seed=0, options={"object_name": "005_tomato_soup_can"})
+        for _ in range(100):
+            obs, _, _, _, _ = env.step(expert.act(obs))
+        count = int(obs["num_readings"])
+        counts[back_off] = count
+        gaps = np.diff(np.asarray(obs["reading_steps"])[:count])
+        # A reading right after another (a slide that touched at once) is followed by a back-off, so two such
+        # gaps never come in a row: the finger does not stay pressed on one spot.
+        assert not np.any((gaps[1:] == 1) & (gaps[:-1] == 1)), gaps
+        positions = np.asarray(obs["readings"])[:count, :3]
+        assert len(np.unique(np.round(positions, 3), axis=0)) >= 0.8 * count
+    assert counts[False] >= 1.25 * counts[True], counts
+
+
+def test_the_sliding_contour_expert_slides_off_a_top_without_lifting():
+    obs = _side_obs([10, 12], 12)
+    obs["readings"][:2, 3:] = [0.0, 0.0, 1.0]  # two top readings
+    backing, sliding = ContourExplorer(), ContourExplorer(back_off=False)
+    assert [backing.expert_action(dict(obs, steps=np.int32(s))) for s in (12, 13, 14, 15)] == [4, 0, 0, 5]
+    assert [sliding.expert_action(dict(obs, steps=np.int32(s))) for s in (12, 13, 14)] == [0, 0, 5]

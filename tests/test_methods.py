@@ -169,6 +169,10 @@ def test_a_checkpoint_records_its_recovery_and_the_runner_moves_by_it_once_lost(
     assert evaluate_method("tandem3d", checkpoint=recovering, recovery_after=0, **kwargs)["recovery_after"] is None
     assert evaluate_method("tandem3d", checkpoint=plain, **kwargs)["recovery_after"] is None
     assert "recovery_after" not in load_checkpoint(export_weights(recovering, tmp_path / "off.pt", recovery_after=0))
+    unsticking = export_weights(recovering, tmp_path / "unsticking.pt", recovery_unstick=True)
+    assert evaluate_method("tandem3d", checkpoint=unsticking, **kwargs)["recovery_unstick"] is True
+    assert evaluate_method("tandem3d", checkpoint=recovering, **kwargs)["recovery_unstick"] is False
+    assert evaluate_method("tandem3d", checkpoint=unsticking, recovery_after=0, **kwargs)["recovery_unstick"] is False
     for bad in (-1, 2.5, "20", True):
         with pytest.raises(ValueError, match=f"recovery_after={bad!r}; expected a number of steps"):
             export_weights(plain, tmp_path / "bad.pt", recovery_after=bad)

@@ -96,6 +96,12 @@ class Args:
     e.g. from --init)"""
     demo_epsilon: float = 0.05
     """share of uniformly random moves in the demonstrations (contour and edge-follower)"""
+    expert_tangent_steps: int = 1
+    """the contour expert's steps along the surface between its side readings (``explorers.ContourExplorer``),
+    in its demonstrations and DAgger labels: more spreads the readings wider, one more move each"""
+    expert_back_off: bool = True
+    """the contour expert lifts off a top, or backs off a side, after every reading (False: only after a
+    reading that came one step after the one before it; one move fewer per reading)"""
     warm_start_steps: int = 400
     """pre-training steps of the discriminator on demonstrations and synthetic touches, its learning rate
     decaying to a tenth, at which co-training continues (0: the paper's recipe)"""
@@ -292,6 +298,9 @@ def train(args: Args) -> Path:
     if args.dagger_iterations > 0 and (args.demo_episodes > 0 or args.demos_from) and args.demo_explorer != "contour":
         raise ValueError(f"--dagger-iterations={args.dagger_iterations} labels with the contour expert; "
                          f"--demo-explorer={args.demo_explorer!r} demonstrations would teach another: expected 'contour'")
+    if isinstance(args.expert_tangent_steps, bool) or not isinstance(args.expert_tangent_steps, int) \
+            or args.expert_tangent_steps < 1:
+        raise ValueError(f"--expert-tangent-steps={args.expert_tangent_steps!r}; expected a positive integer")
     if not 0.0 <= args.dagger_beta <= 1.0:
         raise ValueError(f"--dagger-beta={args.dagger_beta!r}; expected a share in [0, 1]")
     for name in ("trajectory_episodes", "trajectory_val_episodes", "trajectory_disc_steps"):
@@ -332,8 +341,12 @@ def train(args: Args) -> Path:
     demos: list[dict] = []
     demo_path = args.out / "demonstrations.pt"
 
+    expert_kwargs = dict(tangent_steps=args.expert_tangent_steps, back_off=args.expert_back_off)
+
     def demo_explorer_kwargs():
-        if args.demo_explorer in ("contour", "edge-follower"):
+        if args.demo_explorer == "contour":
+            return dict(epsilon=args.demo_epsilon, **expert_kwargs)
+        if args.demo_explorer == "edge-follower":
             return dict(epsilon=args.demo_epsilon)
         if args.demo_explorer == "info-gain":
             return dict(discriminator=discriminator.eval(), max_points=args.max_points)
@@ -539,7 +552,7 @@ def train(args: Args) -> Path:
     if not resume_ppo and start_round <= args.dagger_iterations:
         from tandem3d_ms.explorers import ContourExplorer
 
-        expert = ContourExplorer()
+        expert = ContourExplorer(**expert_kwargs)
         obs, reset_info = envs.reset(seed=[args.seed * 1000 + 500 + start_round * 100 + i for i in range(args.num_envs)])
         object_ids = np.asarray(reset_info["object_id"]).copy()
         for round_ in range(start_round, args.dagger_iterations + 1):
