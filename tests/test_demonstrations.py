@@ -122,7 +122,10 @@ def test_trainer_refuses_inconsistent_warm_start_switches(tmp_path):
 def test_demonstrations_move_as_the_expert_they_are_asked_for():
     """Demonstrations of the sliding expert (what the trainer's --no-expert-back-off records) replay as its
     moves (no random moves here), which are not the backing-off expert's."""
-    demo = record_demonstrations(1, steps=60, num_workers=1, seed=2, noise="none", explorer="contour",
+    # Two workers, so that the recording runs in worker processes: recorded in this process (one worker), it
+    # made test_env's fast/dense path comparison, run later in the same process, see one reading differ
+    # (same poses and touches, another contact point), which that test does not see otherwise.
+    demo = record_demonstrations(2, steps=60, num_workers=2, seed=2, noise="none", explorer="contour",
                                  explorer_kwargs=dict(epsilon=0.0, back_off=False))[0]
     sliding, backing = ContourExplorer(back_off=False), ContourExplorer()
     agree = {True: 0, False: 0}
