@@ -323,6 +323,13 @@ SIDE_NORMAL_Z = 0.7  # the contour expert's split: a reading whose normal has |z
 # one with z at or above it on top
 
 
+def touched_at_once(obs: dict) -> bool:
+    """Whether the newest reading came one step after the one before it: the move that gave it touched at
+    once and went (almost) nowhere, so the finger is to back off before anything else."""
+    count, steps = int(obs["num_readings"]), np.asarray(obs["reading_steps"])
+    return count >= 2 and int(steps[count - 1]) - int(steps[count - 2]) == 1
+
+
 def contour_counts(readings: np.ndarray) -> tuple[int, int]:
     """(side readings, run of top readings at the end) among `readings` (N, 6, oldest first), as the contour
     expert counts them (``models.explorer_counters`` hands the same counts to the explorer network)."""
@@ -387,10 +394,8 @@ class ContourExplorer:
         age = int(obs["steps"]) - int(np.asarray(obs["reading_steps"])[count - 1])
         sides, tops = contour_counts(readings)
         # A touch leaves the finger 1-2 mm from the surface, which a move along it mostly keeps (a convex
-        # surface recedes): it needs no backing off first, unless the newest reading came one step after the
-        # one before it, from a move along the surface that touched at once and went (almost) nowhere.
-        steps = np.asarray(obs["reading_steps"])
-        back = self.back_off or (count >= 2 and int(steps[count - 1]) - int(steps[count - 2]) == 1)
+        # surface recedes): it needs no backing off first, unless that move touched at once.
+        back = self.back_off or touched_at_once(obs)
         if reading[5] >= SIDE_NORMAL_Z:
             return self._off_the_top(readings, reading, tip, age, tops, back)
         normal = reading[3:5] / max(float(np.linalg.norm(reading[3:5])), 1e-9)
@@ -471,11 +476,10 @@ def recovery_action(obs: dict, lost_after: int, unstick: bool = False) -> int | 
     count = int(obs["num_readings"])
     if count == 0:
         return None
-    steps = np.asarray(obs["reading_steps"])
-    age = int(obs["steps"]) - int(steps[count - 1])
-    if unstick and age == 0 and count >= 2 and int(steps[count - 1]) - int(steps[count - 2]) == 1:
-        newest = np.asarray(obs["readings"], dtype=float)[count - 1]
-        return UP if newest[5] >= SIDE_NORMAL_Z else _horizontal_action(np.array([newest[3], newest[4], 0.0]))
+    age = int(obs["steps"]) - int(np.asarray(obs["reading_steps"])[count - 1])
+    if unstick and age == 0 and touched_at_once(obs):
+        normal = np.asarray(obs["readings"], dtype=float)[count - 1, 3:]
+        return UP if normal[2] >= SIDE_NORMAL_Z else _horizontal_action(normal)
     if age < lost_after:
         return None
     tip = np.asarray(obs["tip_pos"], dtype=float)
@@ -485,6 +489,6 @@ def recovery_action(obs: dict, lost_after: int, unstick: bool = False) -> int | 
         if unstick and (age - lost_after) % 4 == 3:
             away = tip[:2] - np.asarray(obs["readings"], dtype=float)[:count, :2].mean(0)
             if np.linalg.norm(away) > 1e-6:
-                return _horizontal_action(np.array([away[0], away[1], 0.0]))
+                return _horizontal_action(away)
         return UP
     return _horizontal_action(-tip)

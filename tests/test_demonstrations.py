@@ -315,26 +315,29 @@ def test_the_recovery_waits_for_its_steps_then_goes_up_over_and_down_the_centre_
     assert recovery_action(_lost_obs([0.004, 0.005, 0.1], 20), lost_after=20) == DOWN
 
 
+def _side_obs(reading_steps: list[int], steps: int, normal=(1.0, 0.0, 0.0), tip=(0.04, 0.01, 0.05)) -> dict:
+    """Two readings (the newest last) 1 cm apart with `normal` (default: on a wall facing +x, the finger
+    1 cm out from it), at the steps `reading_steps`, `steps` steps into the episode."""
+    readings = np.zeros((8, 6), np.float32)
+    readings[:2, :3] = [[0.03, 0.0, 0.05], [0.03, 0.01, 0.05]]
+    readings[:2, 3:] = normal
+    return dict(readings=readings, num_readings=np.int32(2), tip_pos=np.asarray(tip, np.float32),
+                reading_steps=np.array(reading_steps + [0] * 6), steps=np.int32(steps))
+
+
 def test_the_unsticking_recovery_backs_off_a_repeated_touch_and_steps_away_on_its_way_up():
     from tandem3d_ms.explorers import START_HEIGHT, UP, recovery_action
 
-    def obs(reading_steps, steps, normal, tip=(0.05, 0.0, 0.1)):
-        readings = np.zeros((8, 6), np.float32)
-        readings[:2, :3] = [[0.03, 0.0, 0.1], [0.03, 0.01, 0.1]]
-        readings[:2, 3:] = normal
-        return dict(readings=readings, num_readings=np.int32(2), steps=np.int32(steps),
-                    reading_steps=np.array(reading_steps + [0] * 6), tip_pos=np.asarray(tip, np.float32))
-
     # A touch one step after the one before: back off (-y off a side facing -y, up off a top), at once.
-    assert recovery_action(obs([11, 12], 12, [0, -1, 0]), lost_after=20, unstick=True) == 3
-    assert recovery_action(obs([11, 12], 12, [0, 0, 1]), lost_after=20, unstick=True) == UP
-    assert recovery_action(obs([11, 12], 12, [0, -1, 0]), lost_after=20) is None  # not asked to
-    assert recovery_action(obs([10, 12], 12, [0, -1, 0]), lost_after=20, unstick=True) is None  # not repeated
-    assert recovery_action(obs([11, 12], 13, [0, -1, 0]), lost_after=20, unstick=True) is None  # backed off
+    assert recovery_action(_side_obs([11, 12], 12, [0, -1, 0]), lost_after=20, unstick=True) == 3
+    assert recovery_action(_side_obs([11, 12], 12, [0, 0, 1]), lost_after=20, unstick=True) == UP
+    assert recovery_action(_side_obs([11, 12], 12, [0, -1, 0]), lost_after=20) is None  # not asked to
+    assert recovery_action(_side_obs([10, 12], 12, [0, -1, 0]), lost_after=20, unstick=True) is None  # not repeated
+    assert recovery_action(_side_obs([11, 12], 13, [0, -1, 0]), lost_after=20, unstick=True) is None  # backed off
     # Lost: up, and every 4th move away (+x) from the readings' centre, until the start height.
-    moves = [recovery_action(obs([10, 12], 32 + k, [0, -1, 0]), lost_after=20, unstick=True) for k in range(8)]
+    moves = [recovery_action(_side_obs([10, 12], 32 + k, [0, -1, 0]), lost_after=20, unstick=True) for k in range(8)]
     assert moves == [UP, UP, UP, 0, UP, UP, UP, 0]
-    assert recovery_action(obs([10, 12], 35, [0, -1, 0], tip=(0.05, 0.0, START_HEIGHT)), 20, unstick=True) == 1
+    assert recovery_action(_side_obs([10, 12], 35, [0, -1, 0], tip=(0.05, 0.0, START_HEIGHT)), 20, unstick=True) == 1
 
 
 @requires_objects
@@ -369,14 +372,6 @@ def test_a_finger_that_lost_the_object_is_brought_back_to_a_touch_on_its_surface
     reading = np.asarray(obs["readings"])[count]
     _, distance, _ = trimesh.proximity.closest_point(mesh, reading[None, :3])
     assert distance[0] < 2e-3
-
-
-def _side_obs(reading_steps: list[int], steps: int) -> dict:
-    """Two side readings on a wall facing +x (the newest last), the finger 1 cm out from it."""
-    readings = np.zeros((8, 6), np.float32)
-    readings[:2] = [[0.03, 0.0, 0.05, 1.0, 0.0, 0.0], [0.03, 0.01, 0.05, 1.0, 0.0, 0.0]]
-    return dict(readings=readings, num_readings=np.int32(2), tip_pos=np.array([0.04, 0.01, 0.05], np.float32),
-                reading_steps=np.array(reading_steps + [0] * 6), steps=np.int32(steps))
 
 
 def test_the_contour_expert_backs_off_only_where_it_has_to():
