@@ -1,34 +1,53 @@
-"""Training-loop throughput: env steps/s with network inference and updates, and the share spent in the sim.
+"""Co-training throughput with touches on: PPO from the shipped low-noise checkpoint (so the explorer
+touches), a few iterations in a scratch folder, and where the time goes.
 
-Runs a few PPO co-training iterations in a scratch folder and prints each iteration's numbers.
-usage: python benchmarks/train_throughput.py [--iterations 6] [--num-envs 2]   (objects: $TANDEM3D_OBJECT_DIR)
+Prints each iteration's env steps/s and the shares of env steps (pipes included), explorer inference, the
+PPO update and the discriminator updates (validation is off here).
+usage: python benchmarks/train_throughput.py [--iterations 6] [--num-envs 2] [--device cpu]
+(objects: $TANDEM3D_OBJECT_DIR, else the packaged meshes)
 """
 from __future__ import annotations
 
 import argparse
 import csv
-import json
+import dataclasses
 import tempfile
 from pathlib import Path
 
-from tandem3d_ms.train.ppo import Args, train
+from tandem3d_ms.train.pipeline import run
+from tandem3d_ms.train.recipes import preset
+
+SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "tandem3d_low.pt"
+PARTS = ("env", "inference", "update", "discriminator")
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser()
     parser.add_argument("--iterations", type=int, default=6)
     parser.add_argument("--num-envs", type=int, default=2)
-    parser.add_argument("--num-steps", type=int, default=128)
+    parser.add_argument("--num-steps", type=int, default=256)
+    parser.add_argument("--device", default="cpu")
     cli = parser.parse_args()
+    low = preset("low")
+    off = dict(demonstrations=dataclasses.replace(low.demonstrations, episodes=0),
+               warm_start=dataclasses.replace(low.warm_start, steps=0),
+               behaviour_cloning=dataclasses.replace(low.behaviour_cloning, steps=0),
+               dagger=dataclasses.replace(low.dagger, rounds=0),
+               trajectories=dataclasses.replace(low.trajectories, episodes=0))
+    ppo = dataclasses.replace(low.ppo, total_timesteps=cli.iterations * cli.num_envs * cli.num_steps,
+                              num_steps=cli.num_steps, validation_episodes=0, critic_warmup_iterations=0,
+                              checkpoint_every=10**6)
+    recipe = dataclasses.replace(low, name="throughput", num_envs=cli.num_envs, ppo=ppo, **off)
     with tempfile.TemporaryDirectory() as folder:
-        args = Args(out=Path(folder), num_envs=cli.num_envs, num_steps=cli.num_steps, warm_start_steps=0,
-                    synthetic_fraction=0.0, total_timesteps=cli.iterations * cli.num_envs * cli.num_steps,
-                    tensorboard=False, checkpoint_every=10**9)
-        train(args)
+        run(recipe, Path(folder), device=cli.device, tensorboard=False, init=SHIPPED)
         with open(Path(folder) / "progress.csv") as f:
-            rows = list(csv.DictReader(f))
-    for row in rows[1:]:  # the first iteration includes worker start-up
-        print(json.dumps({k: row[k] for k in ("iteration", "steps_per_s", "sim_fraction")}))
-    rate = sum(float(r["steps_per_s"]) for r in rows[1:]) / max(len(rows) - 1, 1)
-    sim = sum(float(r["sim_fraction"]) for r in rows[1:]) / max(len(rows) - 1, 1)
-    print(f"\n{cli.num_envs} workers: {rate:.0f} env steps/s including inference and updates; "
-          f"{sim:.0%} of the time in env steps, {1 - sim:.0%} in the networks (inference and updates)")
+            rows = [r for r in csv.DictReader(f) if r["phase"] == "ppo"]
+    rows = rows[1:]  # the first iteration includes worker start-up
+    for row in rows:
+        print({k: row[k] for k in ("iteration", "steps_per_s", "success_rate", "episode_length")})
+    rate = sum(float(r["steps_per_s"]) for r in rows) / max(len(rows), 1)
+    totals = {k: sum(float(r[f"time_{k}"]) for r in rows) for k in PARTS}
+    whole = sum(totals.values())
+    print(f"\n{cli.num_envs} workers, {cli.num_steps} steps each per iteration, device {cli.device}: "
+          f"{rate:.0f} env steps/s with touches on")
+    for key in PARTS:
+        print(f"  {key:<14} {totals[key] / whole:6.1%}")

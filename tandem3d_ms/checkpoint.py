@@ -64,12 +64,14 @@ def load_state(module: torch.nn.Module, state: dict, what: str, path: str | Path
 
 
 WEIGHT_KEYS = ("explorer", "discriminator", "noise", "threshold", "max_points", "explorer_recency", "explorer_counters",
-               "num_actions", "greedy", "recovery_after", "recovery_unstick", "iteration", "global_step", "elapsed", "args", "history")
+               "num_actions", "greedy", "recovery_after", "recovery_unstick", "recovery_new_point",
+               "recipe", "recipe_settings", "phases", "object_ids", "iteration", "global_step", "elapsed", "args", "history")
 
 
 def export_weights(source: str | Path, target: str | Path, discriminator_only: bool = False,
                    greedy: bool | None = None, recovery_after: int | None = None,
-                   recovery_unstick: bool | None = None) -> Path:
+                   recovery_unstick: bool | None = None, recovery_new_point: bool | None = None,
+                   **record) -> Path:
     """A shippable checkpoint: the networks and the run's record, without optimiser state or data buffers
     (and without the explorer, with `discriminator_only`).  `greedy` records how the explorer picks its
     moves when evaluated: its most likely move (True) or one sampled from its policy (False, the default
@@ -77,7 +79,9 @@ def export_weights(source: str | Path, target: str | Path, discriminator_only: b
     steps without a reading the finger goes back to the object (``explorers.recovery_action``; 0: never);
     None keeps the source's.  `recovery_unstick` records that the recovery also backs off after a move
     that touched at once and steps away from the object on its way up (``explorers.recovery_action``); None
-    keeps the source's (a checkpoint without the key: it does not)."""
+    keeps the source's (a checkpoint without the key: it does not).  `recovery_new_point` records that the
+    recovery counts from the newest new point instead of the newest reading (likewise).  `record` adds keys
+    of ``WEIGHT_KEYS`` (a training recipe's ``recipe`` and ``phases``)."""
     from tandem3d_ms.methods import check_recovery_after
 
     recovery_after = check_recovery_after(recovery_after)
@@ -90,5 +94,11 @@ def export_weights(source: str | Path, target: str | Path, discriminator_only: b
         data["recovery_after"] = recovery_after
     if recovery_unstick is not None:
         data["recovery_unstick"] = bool(recovery_unstick)
+    if recovery_new_point is not None:
+        data["recovery_new_point"] = bool(recovery_new_point)
+    unknown = sorted(set(record) - set(WEIGHT_KEYS))
+    if unknown:
+        raise ValueError(f"export record keys {unknown}; expected keys of {WEIGHT_KEYS}")
+    data.update(record)
     keys = [k for k in WEIGHT_KEYS if not (discriminator_only and k == "explorer")]
     return save_checkpoint(target, {k: data[k] for k in keys if k in data})

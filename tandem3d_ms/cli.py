@@ -234,7 +234,7 @@ class Export:
     """Strip a training checkpoint to what evaluation needs (networks and the run's record)."""
 
     source: tyro.conf.Positional[Path]
-    """training checkpoint (e.g. runs/low/latest.pt)"""
+    """a checkpoint (e.g. runs/low/export.pt)"""
     target: tyro.conf.Positional[Path]
     """where to write the weights-only checkpoint"""
     discriminator_only: bool = False
@@ -248,13 +248,17 @@ class Export:
     recovery_unstick: Optional[bool] = None
     """record that the recovery also backs off after a move that touched at once and steps away from the object
     on its way up (``explorers.recovery_action``); default: keep the source's"""
+    recovery_new_point: Optional[bool] = None
+    """record that the recovery counts its steps from the newest new point (a reading 1 cm from every earlier
+    one) rather than the newest reading (``explorers.recovery_action``); default: keep the source's"""
 
 
 def export(args: Export) -> Path:
     from tandem3d_ms.checkpoint import export_weights
 
     path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only, greedy=args.greedy,
-                          recovery_after=args.recovery_after, recovery_unstick=args.recovery_unstick)
+                          recovery_after=args.recovery_after, recovery_unstick=args.recovery_unstick,
+                          recovery_new_point=args.recovery_new_point)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     return path
 
@@ -262,7 +266,7 @@ def export(args: Export) -> Path:
 @dataclass
 class Trajectories:
     """Record a checkpoint's explorer, moving as evaluation moves it, in episodes no discriminator ends
-    (``tandem3d_ms.trajectories``): for ``tandem3d train --trajectories-from``."""
+    (``tandem3d_ms.trajectories``), to study or score discriminators on (the trainer records its own)."""
 
     out: Path = Path("runs/trajectories.pt")
     checkpoint: Optional[Path] = None
@@ -271,8 +275,8 @@ class Trajectories:
     episodes: int = 2500
     steps: int = 100
     """moves per trajectory"""
-    seed: int = 1_000_000
-    """episode i has seed seed + i (evaluation's episodes have seeds from 0)"""
+    seed: int = 3 * 2**30
+    """episode i has seed seed + i: training seeds, in [2^31, 2^32) (evaluation's are below 2^31)"""
     held_out_episodes: int = 400
     """trajectories kept apart, to score a discriminator as the stopper on (0: none)"""
     held_out_steps: int = 200
@@ -287,16 +291,23 @@ class Trajectories:
 
 def record(args: Trajectories) -> Path:
     import os
+    import sys
 
     from tandem3d_ms.methods import checkpoint_path
     from tandem3d_ms.trajectories import record_trajectories, save_trajectories
 
+    held_out_seed = args.seed + args.episodes if args.held_out_seed is None else args.held_out_seed
+    for name, first, count in (("seed", args.seed, args.episodes), ("held-out-seed", held_out_seed,
+                                                                       args.held_out_episodes)):
+        if not (2**31 <= first and first + count <= 2**32):
+            print(f"tandem3d trajectories: --{name}={first} with {count} episodes; expected training seeds in "
+                  "[2^31, 2^32) (evaluation plays the seeds below 2^31)", file=sys.stderr)
+            raise SystemExit(2)
     checkpoint = args.checkpoint or checkpoint_path("tandem3d", args.noise if args.noise != "none" else "low")
     workers = args.num_envs or os.cpu_count() or 1
     extra = _noise_overrides(args)
     trajectories = record_trajectories(checkpoint, args.episodes, args.steps, args.seed, workers, args.noise,
                                        progress=True, object_dir=args.object_dir, **extra)
-    held_out_seed = args.seed + args.episodes if args.held_out_seed is None else args.held_out_seed
     held_out = record_trajectories(checkpoint, args.held_out_episodes, args.held_out_steps, held_out_seed, workers,
                                    args.noise, progress=True, object_dir=args.object_dir,
                                    **extra) if args.held_out_episodes > 0 else []
@@ -365,8 +376,13 @@ def run_noise_sweep(args: NoiseSweep) -> dict:
 
 
 def main() -> None:
-    from tandem3d_ms.train.ppo import Args as Train, train
+    import sys
 
+    from tandem3d_ms.train.pipeline import Train, main as train
+
+    if len(sys.argv) > 1 and sys.argv[1] == "train":  # --recipe picks the defaults the other flags override
+        train(sys.argv[2:])
+        return
     commands = {
         "prepare-assets": (PrepareAssets, prepare_assets),
         "demo": (Demo, demo),
@@ -380,6 +396,14 @@ def main() -> None:
     }
     args = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in commands.items()},
                                                  prog="tandem3d")
+    if isinstance(args, (Eval, Render, Table, NoiseSweep)):  # evaluation plays seeds of its own half only
+        from tandem3d_ms.seeds import check_eval_seeds
+
+        try:
+            check_eval_seeds(args.seed, args.episodes)
+        except ValueError as error:
+            print(f"tandem3d: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
     for _, (cls, run) in commands.items():
         if type(args) is cls:
             run(args)

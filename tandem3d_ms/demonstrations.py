@@ -10,7 +10,7 @@ trainer's contour expert by default), with no network in the loop, and use them 
   and, once the discriminator is trained, the step's discounted return under the paper's reward (1 when
   the discriminator would have ended the episode), to pre-train its critic.
 
-A demonstration is a dict of numpy arrays: ``label`` (object id), ``readings`` (R, 6, in arrival order),
+A demonstration is a dict of numpy arrays: ``seed`` (its episode seed), ``label`` (object id), ``readings`` (R, 6, in arrival order),
 ``reading_steps`` (R,: the step, from 1, that produced each reading), and per step t < T: ``tip_pos``,
 ``tip_axis`` (T, 3: the finger before the move), ``counts`` (T,: readings before the move) and
 ``actions`` (T,).
@@ -29,7 +29,7 @@ from tandem3d_ms.recognition import readings_batch
 
 
 def _record(job: tuple) -> list[dict]:
-    worker, episodes, steps, explorer_name, explorer_kwargs, seed, env_kwargs = job
+    seeds, steps, explorer_name, explorer_kwargs, env_kwargs = job
     import gymnasium as gym
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
@@ -38,11 +38,10 @@ def _record(job: tuple) -> list[dict]:
 
     torch.set_num_threads(1)
     env = CPUGymWrapper(gym.make("TactileRecognize-v0", max_episode_steps=steps + 1, **env_kwargs))
-    explorer = EXPLORERS[explorer_name](seed=seed * 1000 + worker, **explorer_kwargs)
     demos = []
-    for episode in range(episodes):
-        obs, info = env.reset(seed=(seed * 1000 + worker) * 100_000 + episode)
-        explorer.reset()
+    for seed in seeds:
+        obs, info = env.reset(seed=int(seed))
+        explorer = EXPLORERS[explorer_name](seed=int(seed), **explorer_kwargs)  # an episode depends on its seed alone
         tip_pos, tip_axis, counts, actions, reading_steps = [], [], [], [], []
         for t in range(steps):
             action = explorer.act(obs)
@@ -57,7 +56,8 @@ def _record(job: tuple) -> list[dict]:
         if count > len(obs["readings"]):
             raise ValueError(f"steps={steps} gave {count} readings; the env keeps {len(obs['readings'])}: "
                              "record shorter episodes or raise max_readings")
-        demos.append(dict(label=int(info["object_id"]), readings=np.array(obs["readings"][:count], np.float32),
+        demos.append(dict(seed=int(seed), label=int(info["object_id"]),
+                          readings=np.array(obs["readings"][:count], np.float32),
                           reading_steps=np.array(reading_steps, np.int64), tip_pos=np.array(tip_pos, np.float32),
                           tip_axis=np.array(tip_axis, np.float32), counts=np.array(counts, np.int64),
                           actions=np.array(actions, np.int64)))
@@ -68,19 +68,19 @@ def _record(job: tuple) -> list[dict]:
 def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2, explorer: str = "edge-follower",
                           explorer_kwargs: dict | None = None, seed: int = 0, **env_kwargs) -> list[dict]:
     """`episodes` episodes of `steps` moves of a scripted explorer (a name of ``tandem3d_ms.explorers.EXPLORERS``,
-    built with `explorer_kwargs`), over `num_workers` processes.
-
-    Seeded: the same arguments give the same demonstrations.
+    built with `explorer_kwargs`), over `num_workers` processes.  Episode k has seed `seed` + k (the env's
+    reset and the explorer's randomness), whatever the number of workers.
     """
-    if episodes < 1 or steps < 1 or num_workers < 1:
-        raise ValueError(f"episodes={episodes!r}, steps={steps!r}, num_workers={num_workers!r}; expected "
-                         "positive integers")
+    for name, value in dict(episodes=episodes, steps=steps, num_workers=num_workers).items():
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name}={value!r}; expected a positive integer")
     from tandem3d_ms.explorers import EXPLORERS
 
     if explorer not in EXPLORERS:
         raise ValueError(f"explorer={explorer!r}; expected one of {sorted(EXPLORERS)}")
-    shares = [episodes // num_workers + (w < episodes % num_workers) for w in range(num_workers)]
-    jobs = [(w, n, steps, explorer, dict(explorer_kwargs or {}), seed, env_kwargs) for w, n in enumerate(shares) if n > 0]
+    seeds = np.arange(seed, seed + episodes)
+    jobs = [(list(part), steps, explorer, dict(explorer_kwargs or {}), env_kwargs)
+            for part in np.array_split(seeds, min(num_workers, episodes))]
     if len(jobs) == 1:
         return _record(jobs[0])
     with mp.get_context("forkserver").Pool(len(jobs)) as pool:

@@ -7,13 +7,12 @@ workers.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state
-from tandem3d_ms.models import Discriminator, Explorer
+from tandem3d_ms.models import NUM_OBJECTS, Discriminator, Explorer
 from tandem3d_ms.objects import YCB10
 
 
@@ -33,7 +32,7 @@ def load_agent(checkpoint: str | Path, all_in_one: bool = False) -> tuple[Explor
 
 def discriminator_of(data: dict, checkpoint: str | Path) -> Discriminator:
     """The discriminator in a loaded checkpoint's dict (`checkpoint` names the file in errors)."""
-    discriminator = Discriminator()
+    discriminator = Discriminator(num_objects=len(data.get("object_ids") or ()) or NUM_OBJECTS)
     load_state(discriminator, data["discriminator"], "discriminator", checkpoint)
     return discriminator.eval()
 

@@ -451,8 +451,25 @@ EXPLORERS["contour"] = ContourExplorer
 START_HEIGHT = float(START_QPOS[2])
 
 
-def recovery_action(obs: dict, lost_after: int, unstick: bool = False) -> int | None:
-    """The move back to the object once `lost_after` steps have passed without a new reading, else None.
+def newest_point_step(obs: dict, radius: float) -> int:
+    """The step of the newest reading that lies at least `radius` from every reading before it (a new point
+    of the surface, not a press on a spot already read); the first reading always is one."""
+    count = int(obs["num_readings"])
+    positions = np.asarray(obs["readings"], dtype=float)[:count, :3]
+    steps = np.asarray(obs["reading_steps"])
+    for i in range(count - 1, 0, -1):
+        if np.linalg.norm(positions[:i] - positions[i], axis=1).min() >= radius:
+            return int(steps[i])
+    return int(steps[0])
+
+
+NEW_POINT_RADIUS = 0.01  # a reading this far from every earlier one is a new point of the surface
+
+
+def recovery_action(obs: dict, lost_after: int, unstick: bool = False, new_point: bool = False) -> int | None:
+    """The move back to the object once `lost_after` steps have passed without a new reading (with
+    `new_point`: without a new point, a reading at least ``NEW_POINT_RADIUS`` from every earlier one), else
+    None.
 
     A network explorer reads a reading's age through features that saturate (``models.explorer_counters``
     counts up to ``COUNTER_AGES`` steps, the recency decays to nothing), so from then on its input barely
@@ -480,6 +497,8 @@ def recovery_action(obs: dict, lost_after: int, unstick: bool = False) -> int | 
     if unstick and age == 0 and touched_at_once(obs):
         normal = np.asarray(obs["readings"], dtype=float)[count - 1, 3:]
         return UP if normal[2] >= SIDE_NORMAL_Z else _horizontal_action(normal)
+    if new_point:  # pressing one spot again and again gives readings but nothing new: that is lost too
+        age = int(obs["steps"]) - newest_point_step(obs, NEW_POINT_RADIUS)
     if age < lost_after:
         return None
     tip = np.asarray(obs["tip_pos"], dtype=float)

@@ -97,6 +97,9 @@ class EpisodeSpec:
     recovery_unstick: bool = False
     """the recovery also backs off after a move that touched at once and steps away from the object on its way
     up (``explorers.recovery_action``)"""
+    recovery_new_point: bool = False
+    """the recovery counts its steps from the newest new point, not the newest reading
+    (``explorers.recovery_action``)"""
 
 
 def episode_spec(method: str, checkpoint: str | Path | None, data: dict, threshold: float | None = None,
@@ -112,7 +115,8 @@ def episode_spec(method: str, checkpoint: str | Path | None, data: dict, thresho
     recovery_after = check_recovery_after(recovery_after)
     return EpisodeSpec(method, None if checkpoint is None else str(checkpoint), threshold,
                        int(data.get("max_points", MAX_POINTS)), greedy, tuple(sorted(env_kwargs.items())),
-                       recovery_after or None, bool(recovery_after) and bool(data.get("recovery_unstick", False)))
+                       recovery_after or None, bool(recovery_after) and bool(data.get("recovery_unstick", False)),
+                       bool(recovery_after) and bool(data.get("recovery_new_point", False)))
 
 
 def check_recovery_after(recovery_after) -> int | None:
@@ -164,7 +168,8 @@ class EpisodeRunner:
 
         def act(obs: dict) -> int:
             if self.spec.recovery_after is not None:
-                move = recovery_action(obs, self.spec.recovery_after, self.spec.recovery_unstick)
+                move = recovery_action(obs, self.spec.recovery_after, self.spec.recovery_unstick,
+                                       self.spec.recovery_new_point)
                 if move is not None:
                     return move
             points, mask = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, self.spec.max_points,
@@ -225,6 +230,8 @@ def spec_key(spec: EpisodeSpec) -> str:
         fields += (spec.recovery_after,)
     if spec.recovery_unstick:  # likewise
         fields += ("unstick",)
+    if spec.recovery_new_point:  # likewise
+        fields += ("new_point",)
     spec_text = repr(fields)
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 
@@ -322,6 +329,8 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
         else:  # a scripted explorer: the checkpoint's discriminator only
             data = load_checkpoint(path, require=("discriminator",))
             discriminator_of(data, path)
+    if data.get("object_ids"):  # trained on a user's own objects: episodes on those
+        noise_kwargs = dict(noise_kwargs, object_ids=tuple(data["object_ids"]))
     run_spec = episode_spec(method, path, data, threshold, greedy, recovery_after, noise=noise,
                             object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
     return run_spec, path
@@ -355,6 +364,7 @@ def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000
     summary.update(method=run_spec.method, checkpoint=None if path is None else _shown(path),
                    noise=env_kwargs["noise"], seed=seed, num_envs=num_envs, threshold=run_spec.threshold,
                    greedy=run_spec.greedy, recovery_after=run_spec.recovery_after,
-                   recovery_unstick=run_spec.recovery_unstick, spec_key=spec_key(run_spec),
+                   recovery_unstick=run_spec.recovery_unstick,
+                   recovery_new_point=run_spec.recovery_new_point, spec_key=spec_key(run_spec),
                    **noise_kwargs)
     return summary

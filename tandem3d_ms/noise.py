@@ -79,6 +79,21 @@ def make_noise(noise: str | NoiseModel | dict | None = "none", contact_prob: flo
                       model.localization_mean if localization_mean is None else localization_mean)
 
 
+def check_noise_levels(levels) -> tuple[float, float, float] | None:
+    """The env's `noise_levels` (share of episodes, highest contact probability, highest localisation mean in
+    metres), or None; refused with a clear error when malformed."""
+    if levels is None:
+        return None
+    try:
+        share, contact, localization = (float(v) for v in levels)
+    except (TypeError, ValueError):
+        raise ValueError(f"noise_levels={levels!r}; expected (share, contact_prob, localization_mean)") from None
+    NoiseModel(contact, localization)  # refuses levels out of range
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"noise_levels={levels!r}: share {share!r}; expected a share in [0, 1]")
+    return share, contact, localization
+
+
 # The paper's Fig. 4 sweep (``tandem3d noise-sweep``): from the low preset up to 2.4 % contact noise and to
 # 10 mm localisation noise, one kind raised at a time.
 CONTACT_SWEEP = (0.00025, 0.001, 0.006, 0.012, 0.024)

@@ -173,12 +173,19 @@ def recognition_env(env: gym.Env, recogniser: str = "network", discriminator: Di
 
 
 def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS,
-                          recogniser: str = "network", **env_kwargs) -> gym.vector.VectorEnv:
+                          recogniser: str = "network", seeded: bool = False, num_objects: int | None = None,
+                          **env_kwargs) -> gym.vector.VectorEnv:
     """Worker processes of recognition episodes (`recognition_env`); with the "network" recogniser each worker
-    holds a discriminator, loaded afterwards with ``envs.call("set_discriminator_state", state_dict)``."""
-    from tandem3d_ms.vector import make_vec_env
+    holds a discriminator (of `num_objects` objects, default 10), loaded afterwards with
+    ``envs.call("set_discriminator_state", state_dict)``.  With `seeded`, every episode has a seed of its own
+    (``vector.EpisodeSeeds``): reset with seeds base + i, and autoresets go on from there."""
+    from tandem3d_ms.vector import EpisodeSeeds, make_vec_env
 
     if recogniser not in ("network", "icp", "none"):  # refused here, not in every worker
         raise ValueError(f"recogniser={recogniser!r}; expected 'network', 'icp' or 'none'")
-    return make_vec_env(num_envs, wrap=lambda env: recognition_env(env, recogniser, None, threshold, max_points),
-                        **env_kwargs)
+    def wrap(env):
+        discriminator = Discriminator(num_objects) if num_objects and recogniser == "network" else None
+        env = recognition_env(env, recogniser, discriminator, threshold, max_points)
+        return EpisodeSeeds(env, num_envs) if seeded else env
+
+    return make_vec_env(num_envs, wrap=wrap, **env_kwargs)

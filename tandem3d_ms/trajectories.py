@@ -7,7 +7,7 @@ reading at which that discriminator is sure (``demonstrations.end_step``), with 
 That makes two things cheap:
 
 * fine-tuning the discriminator on the clouds the evaluation will show it, every prefix of them, under
-  the noise it will have (``train.ppo``'s ``--trajectory-episodes``);
+  the noise it will have (the trainer's ``trajectories`` phase, ``train.phases.trajectories``);
 * scoring a discriminator as the episode's stopper (success rate, #actions) on held-out trajectories,
   without running the simulator again (``stopping_summary``).
 

@@ -22,6 +22,26 @@ def _env_thunk(env_id: str, kwargs: dict, wrap: Callable | None) -> Callable[[],
     return make
 
 
+class EpisodeSeeds(gym.Wrapper):
+    """Gives every episode a seed: ``reset(seed=s)`` plays s, every later unseeded reset (an autoreset) the
+    next of s + stride, s + 2 stride, ...; ``info["episode_seed"]`` of a reset says which.  With worker i
+    first reset to base + i and stride the number of workers, no two episodes share a seed."""
+
+    def __init__(self, env: gym.Env, stride: int):
+        super().__init__(env)
+        self.stride, self._next = int(stride), None
+
+    def reset(self, *, seed=None, options=None):
+        if seed is None:
+            if self._next is None:
+                raise ValueError("EpisodeSeeds: the first reset needs a seed")
+            seed = self._next
+        self._next = int(seed) + self.stride
+        obs, info = self.env.reset(seed=int(seed), options=options)
+        info["episode_seed"] = int(seed)
+        return obs, info
+
+
 def make_vec_env(num_envs: int, env_id: str = "TactileRecognize-v0", asynchronous: bool = True,
                  wrap: Callable | None = None, **kwargs) -> gym.vector.VectorEnv:
     """`num_envs` envs in worker processes (or in this process with asynchronous=False)."""

@@ -13,7 +13,9 @@ workspace box (x, y in [-0.15, 0.15], z in [0, 0.35]) is refused: the finger sta
 
 **Readings**: a touch of the sensing surface (hemisphere tip and 70 mm cylinder) gives one reading: the
 point of the finger surface nearest the object and the object's outward unit normal, workspace frame.
-Touches of the mount or the table block motion without a reading.  Noise per ``tandem3d_ms.noise``.
+Touches of the mount or the table block motion without a reading.  Noise per ``tandem3d_ms.noise``; for
+training, ``noise_levels=(share, contact_prob, localization_mean)`` raises one kind of it in that share of
+episodes to a level drawn up to the given one (``_episode_noise``).
 
 **Randomisation** per episode: the object (uniform, or ``options={"object_name": ...}`` /
 ``{"object_id": ...}``), its yaw (uniform), its x-y position (uniform in the 30 x 30 cm workspace among
@@ -40,7 +42,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from tandem3d_ms.agents.disco_finger import FINGER, START_QPOS, DiscoFinger
-from tandem3d_ms.noise import make_noise
+from tandem3d_ms.noise import NoiseModel, check_noise_levels, make_noise
 from tandem3d_ms.objects import YCB10, resolve_objects
 
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "+roll", "-roll", "+pitch", "-pitch", "+yaw", "-yaw")
@@ -155,7 +157,7 @@ class TactileRecognizeEnv(BaseEnv):
 
     def __init__(self, *args, robot_uids="disco_finger", object_ids=YCB10, object_dir=None, noise="none",
                  contact_prob=None, localization_mean=None, max_readings=512, path_check="fast", collision="mesh",
-                 **kwargs):
+                 noise_levels=None, **kwargs):
         if kwargs.setdefault("num_envs", 1) != 1:
             raise ValueError(f"num_envs={kwargs['num_envs']}; TactileRecognize-v0 runs one env per process on the "
                              "PhysX CPU backend (GPU PhysX reports no contact points): vectorise with "
@@ -176,7 +178,8 @@ class TactileRecognizeEnv(BaseEnv):
             raise ValueError(f"max_readings={max_readings!r}; expected a positive integer")
         self.object_assets = resolve_objects(tuple(object_ids), object_dir)
         self.object_names = tuple(a.name for a in self.object_assets)
-        self.noise = make_noise(noise, contact_prob, localization_mean)
+        self.noise = self.base_noise = make_noise(noise, contact_prob, localization_mean)
+        self.noise_levels = check_noise_levels(noise_levels)
         self.max_readings = int(max_readings)
         self.path_check = path_check
         self._lattice = MoveLattice()
@@ -282,6 +285,22 @@ class TactileRecognizeEnv(BaseEnv):
         self.new_reading = False
         self.last_move = dict(blocked=False, out_of_bounds=False, touched_object=False, touched_mount=False,
                               touched_table=False, fake_reading=False)
+        self.noise = self._episode_noise()
+
+    def _episode_noise(self) -> NoiseModel:
+        """The preset's noise, or with `noise_levels` (share, highest contact prob, highest localisation mean)
+        in that share of episodes one kind of noise raised to a level drawn uniformly up to its highest."""
+        if self.noise_levels is None:
+            return self.base_noise
+        share, contact, localization = self.noise_levels
+        if self._rng.random() >= share:
+            return self.base_noise
+        base = self.base_noise
+        if self._rng.random() < 0.5:
+            return NoiseModel(float(self._rng.uniform(base.contact_prob, max(contact, base.contact_prob))),
+                              base.localization_mean)
+        return NoiseModel(base.contact_prob,
+                          float(self._rng.uniform(base.localization_mean, max(localization, base.localization_mean))))
 
     def _choose_object(self, options: dict) -> int:
         if "object_name" in options:

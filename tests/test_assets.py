@@ -5,7 +5,6 @@ import json
 import os
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import trimesh

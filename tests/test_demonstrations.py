@@ -103,19 +103,13 @@ def test_returns_are_the_papers_reward_discounted_from_the_end():
     assert np.isnan(never["returns"]).all()
 
 
-def test_trainer_refuses_inconsistent_warm_start_switches(tmp_path):
+def test_the_recorder_refuses_an_unknown_explorer_and_bad_counts():
     import pytest
 
-    from tandem3d_ms.train.ppo import Args, train
-
-    with pytest.raises(ValueError, match="demo-fraction=1.5"):
-        train(Args(out=tmp_path, demo_fraction=1.5))
-    with pytest.raises(ValueError, match="demo-episodes=0"):
-        train(Args(out=tmp_path, bc_steps=10, demo_episodes=0))
     with pytest.raises(ValueError, match="explorer='wander'"):
         record_demonstrations(1, explorer="wander")
-    with pytest.raises(ValueError, match="expert-tangent-steps=0"):
-        train(Args(out=tmp_path, expert_tangent_steps=0))
+    with pytest.raises(ValueError, match="steps=0"):
+        record_demonstrations(1, steps=0)
 
 
 @requires_objects
@@ -200,7 +194,7 @@ def test_recency_inputs_from_demonstrations_equal_the_envs():
     demonstration (behaviour cloning) or from the env's observation (rollouts and evaluation)."""
     demo = record_demonstrations(1, steps=60, num_workers=1, seed=5, noise="low")[0]
     env = make_env(noise="low", max_episode_steps=100)
-    obs, _ = env.reset(seed=5 * 1000 * 100_000)  # the seed record_demonstrations gives worker 0, episode 0
+    obs, _ = env.reset(seed=5)  # episode k of record_demonstrations(seed=5) has seed 5 + k
     compared = 0
     for t, action in enumerate(demo["actions"]):
         cloud, ages, tip = step_inputs(demo, t, max_points=8)
@@ -240,7 +234,7 @@ def test_counter_inputs_from_demonstrations_equal_the_envs():
     (explorer_batch) give the finger point the same counts, and they follow the env's step count."""
     demo = record_demonstrations(1, steps=80, num_workers=1, seed=5, noise="low")[0]
     env = make_env(noise="low", max_episode_steps=100)
-    obs, _ = env.reset(seed=5 * 1000 * 100_000)
+    obs, _ = env.reset(seed=5)
     from_env = []
     for action in demo["actions"]:
         points, _ = explorer_batch({k: np.asarray(v)[None] for k, v in obs.items()}, 8, recency=True, counters=True)

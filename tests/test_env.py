@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from conftest import make_env, requires_objects, touching_rollout
 from tandem3d_ms.agents import FINGER
 from tandem3d_ms.tasks.tactile_recognize import (ROTATION_STEP, TOUCH_SEPARATION, TRANSLATION_STEP,
-                                                 WORKSPACE_HIGH, WORKSPACE_LOW)
+                                                 WORKSPACE_HIGH)
 from tandem3d_ms.viz import object_mesh_in_workspace
 
 pytestmark = requires_objects

@@ -1,16 +1,8 @@
 """The learner: PointNet++ invariances, discriminator learning, GAE/PPO maths, the recognition wrapper,
-checkpoints, and a tiny train -> checkpoint -> resume -> eval run."""
+checkpoints (the trainer itself: test_training.py)."""
 from __future__ import annotations
 
-import json
-import os
-import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -19,7 +11,7 @@ from conftest import make_env, requires_objects
 from tandem3d_ms.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from tandem3d_ms.models import Discriminator, Explorer, explorer_points, farthest_point_sample
 from tandem3d_ms.recognition import RecognitionWrapper
-from tandem3d_ms.train.ppo import Args, gae, ppo_loss, train
+from tandem3d_ms.train.ppo import gae, ppo_loss
 
 
 def _cloud(batch=3, n=24, seed=0):
@@ -173,98 +165,3 @@ def test_checkpoints_refuse_missing_truncated_and_foreign_files(tmp_path):
     with pytest.raises(CheckpointError, match="discriminator does not match"):
         load_agent(tmp_path / "wrong.pt")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.pt", "good.pt", "junk.pt", "other.pt", "wrong.pt"]
-
-
-TINY = ["--num-envs", "2", "--num-steps", "16", "--warm-start-steps", "3", "--disc-updates", "1",
-        "--demo-episodes", "2", "--demo-steps", "40", "--bc-steps", "2", "--demo-fraction", "0.25",
-        "--max-episode-steps", "30", "--checkpoint-every", "1", "--no-tensorboard", "--max-points", "16",
-        "--dagger-iterations", "1", "--dagger-steps", "8", "--dagger-bc-steps", "2", "--counters"]
-DAGGER_STEPS = 1 * 8 * 2  # rounds x steps x envs, counted in global_step before PPO
-
-
-@requires_objects
-def test_tiny_train_checkpoint_resume_after_kill_and_eval(tmp_path):
-    out = tmp_path / "run"
-    # A run killed with SIGKILL after its first checkpoints...
-    process = subprocess.Popen([sys.executable, "-m", "tandem3d_ms.train.ppo", "--out", str(out),
-                                "--total-timesteps", "100000", *TINY], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        if (out / "latest.pt").is_file() and load_checkpoint(out / "latest.pt")["iteration"] >= 2:
-            break
-        time.sleep(0.5)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
-    killed_at = load_checkpoint(out / "latest.pt")["iteration"]
-    assert killed_at >= 2
-    # ... continues from its last checkpoint to the end, keeping its history.
-    args = Args(out=out, resume=True, total_timesteps=(killed_at + 2) * 32, num_envs=2, num_steps=16,
-                warm_start_steps=3, disc_updates=1, max_episode_steps=30, checkpoint_every=1, tensorboard=False,
-                max_points=16, demo_episodes=2, demo_steps=40, bc_steps=2, demo_fraction=0.25, dagger_iterations=1,
-                dagger_steps=8, dagger_bc_steps=2, counters=True)
-    train(args)
-    data = load_checkpoint(out / "latest.pt", require=("explorer", "discriminator", "iteration"))
-    assert data["iteration"] == killed_at + 2 and data["global_step"] == DAGGER_STEPS + (killed_at + 2) * 32
-    assert data["explorer_recency"] and data["explorer_counters"] and data["num_actions"] == 12
-    history = json.loads(data["history"])
-    assert [row["iteration"] for row in history][-3:] == [killed_at, killed_at + 1, killed_at + 2]
-    assert (out / "progress.csv").read_text().count("\n") >= killed_at + 2
-    # Evaluation of the result.
-    from tandem3d_ms.cli import Eval, run_eval
-
-    summary = run_eval(Eval(checkpoint=out / "latest.pt", episodes=4, num_envs=2, max_episode_steps=50,
-                            json=tmp_path / "eval.json"))
-    saved = json.loads((tmp_path / "eval.json").read_text())
-    for key in ("success_rate", "actions_mean", "actions_std", "points_mean", "points_std", "episodes", "per_object"):
-        assert key in saved
-    assert saved["episodes"] == 4 and 0.0 <= saved["success_rate"] <= 1.0
-    assert summary["confusion"] and sum(map(sum, summary["confusion"])) == 4
-
-
-@requires_objects
-def test_dagger_rounds_without_explorer_steps_train_the_discriminator_alone(tmp_path):
-    """--dagger-bc-steps 0: the rounds run the explorer and train only the discriminator, on its clouds."""
-    init = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "tandem3d_high.pt"
-    start = load_checkpoint(init, require=("explorer", "discriminator"))
-    train(Args(out=tmp_path / "run", noise="high", init=init, num_envs=1, total_timesteps=0, warm_start_steps=0,
-               bc_steps=0, dagger_iterations=1, dagger_steps=40, dagger_bc_steps=0, disc_updates=16,
-               max_episode_steps=30, counters=True, tensorboard=False))
-    done = load_checkpoint(tmp_path / "run" / "latest.pt", require=("explorer", "discriminator", "history"))
-    assert all(torch.equal(done["explorer"][k], start["explorer"][k]) for k in start["explorer"])
-    assert any(not torch.equal(done["discriminator"][k], start["discriminator"][k]) for k in start["discriminator"])
-    (row,) = [row for row in json.loads(done["history"]) if row["phase"] == "dagger"]
-    assert np.isnan(row["policy_loss"]) and np.isfinite(row["disc_loss"])
-
-
-@requires_objects
-def test_dagger_rounds_resume_after_kill(tmp_path):
-    """A run killed in its DAgger rounds resumes from the last finished round (dagger.pt), keeping the
-    expert labels gathered so far."""
-    out = tmp_path / "run"
-    at = TINY.index("--dagger-iterations")
-    tiny = TINY[:at] + TINY[at + 2:]
-    process = subprocess.Popen([sys.executable, "-m", "tandem3d_ms.train.ppo", "--out", str(out), "--total-timesteps",
-                                "0", *tiny, "--dagger-iterations", "200"], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        if (out / "dagger.pt").is_file() and load_checkpoint(out / "dagger.pt", require=("round",))["round"] >= 2:
-            break
-        time.sleep(0.5)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
-    saved = load_checkpoint(out / "dagger.pt", require=("round", "dagger"))
-    killed_at = int(saved["round"])
-    assert killed_at >= 2 and len(saved["dagger"]["actions"]) == killed_at * 8 * 2
-    assert not (out / "latest.pt").exists()
-    train(Args(out=out, resume=True, total_timesteps=0, num_envs=2, num_steps=16, warm_start_steps=3, disc_updates=1,
-               max_episode_steps=30, tensorboard=False, max_points=16, demo_episodes=2, demo_steps=40, bc_steps=2,
-               demo_fraction=0.25, dagger_iterations=killed_at + 1, dagger_steps=8, dagger_bc_steps=2, counters=True))
-    done = load_checkpoint(out / "dagger.pt", require=("round", "dagger"))
-    assert done["round"] == killed_at + 1 and len(done["dagger"]["actions"]) == (killed_at + 1) * 8 * 2
-    assert torch.equal(done["dagger"]["actions"][:killed_at * 16], saved["dagger"]["actions"])
-    rounds = [row["iteration"] for row in json.loads(done["history"]) if row["phase"] == "dagger"]
-    assert rounds == list(range(1, killed_at + 2))
-    latest = load_checkpoint(out / "latest.pt", require=("explorer", "discriminator", "iteration"))
-    assert latest["iteration"] == 0 and latest["global_step"] == (killed_at + 1) * 16

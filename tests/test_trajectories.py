@@ -1,8 +1,7 @@
 """The explorer's uncut trajectories: they hold any discriminator's recognition episode, a seed gives the
-same one, and the trainer fine-tunes the discriminator on them (and resumes doing so)."""
+same one, and prefixes and stopping scores are read off them (the trainer's phase: test_training.py)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +9,6 @@ import pytest
 import torch
 
 from conftest import requires_objects
-from tandem3d_ms.checkpoint import load_checkpoint
 from tandem3d_ms.demonstrations import end_step
 from tandem3d_ms.evaluate import load_agent
 from tandem3d_ms.trajectories import all_prefixes, prefix_batch, record_trajectories, stopping_summary
@@ -68,59 +66,3 @@ def test_recording_refuses_bad_counts():
         record_trajectories(SHIPPED_HIGH, episodes=0)
     with pytest.raises(ValueError, match="steps=-5"):
         record_trajectories(SHIPPED_HIGH, episodes=2, steps=-5)
-
-
-@requires_objects
-def test_trainer_fine_tunes_the_discriminator_on_trajectories_and_resumes(tmp_path):
-    from tandem3d_ms.train.ppo import Args, train
-
-    out = tmp_path / "run"
-    start = load_checkpoint(SHIPPED_HIGH, require=("explorer", "discriminator"))
-    tiny = dict(out=out, noise="high", init=SHIPPED_HIGH, num_envs=2, total_timesteps=0, warm_start_steps=0,
-                bc_steps=0, synthetic_fraction=0.0, counters=True, tensorboard=False, trajectory_episodes=2,
-                trajectory_steps=40, trajectory_val_episodes=1, trajectory_eval_every=2)
-    train(Args(**tiny, trajectory_disc_steps=2))
-    first = load_checkpoint(out / "latest.pt", require=("explorer", "discriminator", "history"))
-    assert all(torch.equal(first["explorer"][k], start["explorer"][k]) for k in start["explorer"])
-    assert any(not torch.equal(first["discriminator"][k], start["discriminator"][k]) for k in start["discriminator"])
-    saved = load_checkpoint(out / "trajectories.pt", require=("trajectories", "held_out"))
-    assert [int(t["seed"]) for t in saved["trajectories"]] == [1_000_000, 1_000_001]
-    assert [int(t["seed"]) for t in saved["held_out"]] == [1_000_002]
-    (row,) = [r for r in json.loads(first["history"]) if r["phase"] == "trajectory"]
-    assert row["iteration"] == 2 and row["episodes"] == 1 and 0.0 <= row["success_rate"] <= 1.0
-    assert first["global_step"] == 3 * 40
-    # Killed before the end (no latest.pt): it resumes from finetune.pt with the same trajectories.
-    (out / "latest.pt").unlink()
-    recorded = (out / "trajectories.pt").stat().st_mtime_ns
-    train(Args(**tiny, trajectory_disc_steps=4, resume=True))
-    done = load_checkpoint(out / "latest.pt", require=("discriminator", "history"))
-    assert [r["iteration"] for r in json.loads(done["history"]) if r["phase"] == "trajectory"] == [2, 4]
-    assert (out / "trajectories.pt").stat().st_mtime_ns == recorded and done["global_step"] == 3 * 40
-    assert any(not torch.equal(done["discriminator"][k], first["discriminator"][k]) for k in start["discriminator"])
-    with pytest.raises(ValueError, match="--trajectory-episodes=-1"):
-        train(Args(out=tmp_path / "bad", trajectory_episodes=-1))
-    # Trajectories from several files train together; a held-out seed that training uses is refused.
-    from tandem3d_ms.trajectories import load_trajectories, save_trajectories
-
-    trajectories, held_out = load_trajectories(out / "trajectories.pt")
-    files = (save_trajectories(tmp_path / "a.pt", trajectories[:1], held_out),
-             save_trajectories(tmp_path / "b.pt", trajectories[1:], []))
-    from_files = dict(tiny, out=tmp_path / "from_files", trajectory_episodes=0, trajectories_from=files,
-                      trajectory_disc_steps=2)
-    train(Args(**from_files))
-    assert [int(t["seed"]) for t in load_trajectories(tmp_path / "from_files" / "trajectories.pt")[0]] == \
-        [1_000_000, 1_000_001]
-    # --trajectory-interpolation: the same fine-tune, its weights then halfway back to where they started.
-    train(Args(**dict(from_files, out=tmp_path / "half", trajectory_interpolation=0.5)))
-    tuned = load_checkpoint(tmp_path / "from_files" / "latest.pt", require=("discriminator",))["discriminator"]
-    half = load_checkpoint(tmp_path / "half" / "latest.pt", require=("discriminator", "history"))
-    for key, value in half["discriminator"].items():
-        if value.is_floating_point():
-            assert torch.allclose(value, 0.5 * tuned[key] + 0.5 * start["discriminator"][key], atol=1e-6), key
-    assert [r["phase"] for r in json.loads(half["history"]) if r["phase"].startswith("trajectory")] == \
-        ["trajectory", "trajectory-interpolated"]
-    with pytest.raises(ValueError, match="--trajectory-interpolation=1.5"):
-        train(Args(out=tmp_path / "bad", trajectory_interpolation=1.5))
-    leaky = save_trajectories(tmp_path / "leaky.pt", [], trajectories[:1])
-    with pytest.raises(ValueError, match="share their seed"):
-        train(Args(**dict(from_files, out=tmp_path / "leaky", trajectories_from=(*files, leaky))))

@@ -1,0 +1,240 @@
+"""The trainer: one command runs a recipe's phases end to end, resumes after a kill, keeps training seeds
+apart from evaluation's, refuses bad input and run folders it would overwrite; PPO's pieces."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import requires_objects
+from tandem3d_ms.checkpoint import load_checkpoint
+from tandem3d_ms.seeds import BLOCK, EVAL_SEEDS, PHASES, TRAIN_SEEDS, check_eval_seeds, training_seeds
+from tandem3d_ms.train.recipes import PRESETS, check, preset
+
+TRAIN = [sys.executable, "-W", "ignore", "-m", "tandem3d_ms.cli", "train"]
+PHASE_NAMES = ["demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo"]
+# The seed block each recorded phase plays from (the trainer's own phase name -> ``seeds.PHASES`` block).
+SEED_BLOCKS = {"demonstrations": "demonstrations", "dagger": "dagger", "ppo": "ppo", "trajectories": "trajectories",
+               "held-out": "held-out", "validation": "validation"}
+
+
+def _train(*args, check_rc=True, **kwargs):
+    result = subprocess.run([*TRAIN, *map(str, args)], capture_output=True, text=True, **kwargs)
+    if check_rc:
+        assert result.returncode == 0, result.stderr[-3000:]
+    return result
+
+
+# ---------------------------------------------------------------------- seeds
+def test_training_seed_blocks_lie_in_the_training_half_and_never_overlap():
+    blocks = [training_seeds(phase, run_seed, BLOCK) for phase in PHASES for run_seed in (0, 1, 63)]
+    for block in blocks:
+        assert block.start >= TRAIN_SEEDS.start and block.stop <= TRAIN_SEEDS.stop
+    starts = sorted(b.start for b in blocks)
+    assert all(later - earlier >= BLOCK for earlier, later in zip(starts, starts[1:]))
+    with pytest.raises(ValueError, match="seed=64"):
+        training_seeds("ppo", 64, 1)
+    with pytest.raises(ValueError, match="at most"):
+        training_seeds("ppo", 0, BLOCK + 1)
+    check_eval_seeds(0, 1000)
+    check_eval_seeds(EVAL_SEEDS.stop - 10, 10)
+    with pytest.raises(ValueError, match="2\\^31"):
+        check_eval_seeds(EVAL_SEEDS.stop - 10, 11)
+    with pytest.raises(ValueError, match="--seed=-1"):
+        check_eval_seeds(-1, 5)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_every_phase_of_every_recipe_plays_training_seeds(name):
+    """The episodes each phase of a preset will play, by its sizes: all in [2^31, 2^32), none shared."""
+    recipe = preset(name)
+    batch = recipe.num_envs * recipe.ppo.num_steps
+    sizes = dict(demonstrations=recipe.demonstrations.episodes,
+                 dagger=recipe.dagger.rounds * 10_000,  # each round's seeds start 10,000 after the last's
+                 ppo=recipe.ppo.total_timesteps // batch * batch,  # at most one episode per step
+                 trajectories=recipe.trajectories.episodes, **{"held-out": recipe.trajectories.val_episodes},
+                 validation=recipe.ppo.validation_episodes)
+    played = [training_seeds(phase, recipe.seed, count) for phase, count in sizes.items()]
+    for seeds in played:
+        assert seeds.start >= 2**31 and seeds.stop <= 2**32
+    assert sum(len(s) for s in played) == len(set().union(*map(set, played)))
+
+
+# ---------------------------------------------------------------------- the smoke recipe, end to end
+@requires_objects
+def test_the_smoke_recipe_runs_every_phase_and_its_export_evaluates(tmp_path):
+    out = tmp_path / "smoke"
+    _train("--recipe", "smoke", "--out", out, "--no-tensorboard", timeout=900)
+    export = torch.load(out / "export.pt", map_location="cpu", weights_only=True)
+    assert export["recipe"] == "smoke"
+    assert [p["name"] for p in export["phases"]] == PHASE_NAMES
+    steps = {p["name"]: p["env_steps"] for p in export["phases"]}
+    recipe = preset("smoke")
+    assert steps["demonstrations"] == recipe.demonstrations.episodes * recipe.demonstrations.steps
+    assert steps["dagger"] == recipe.dagger.rounds * recipe.dagger.steps * recipe.num_envs
+    assert steps["trajectories"] == (recipe.trajectories.episodes * recipe.trajectories.steps
+                                     + recipe.trajectories.val_episodes * recipe.trajectories.val_steps)
+    assert steps["ppo"] == recipe.ppo.total_timesteps
+    assert all(p["wall_s"] > 0 for p in export["phases"])
+    assert export["greedy"] and export["recovery_after"] == 20 and export["recovery_new_point"]
+    for name in ("imitation.pt", "best.pt", "progress.csv", "recipe.json"):
+        assert (out / name).is_file(), name
+    # Every episode any phase played had a seed of that phase's block, in the training half.
+    state = load_checkpoint(out / "state.pt", require=("seeds",))
+    seeds = json.loads(state["seeds"])
+    assert set(seeds) == set(SEED_BLOCKS)
+    for phase, (first, last, count) in seeds.items():
+        block = training_seeds(SEED_BLOCKS[phase], recipe.seed, BLOCK)
+        assert block.start <= first <= last < block.stop and count >= 1, phase
+    # PPO logged what it should, and the progress file holds every phase's rows.
+    rows = [row for row in json.loads(state["history"]) if row["phase"] == "ppo"]
+    assert len(rows) == recipe.ppo.total_timesteps // (recipe.num_envs * recipe.ppo.num_steps)
+    for key in ("approx_kl", "clip_fraction", "explained_variance", "entropy", "kl_to_start", "rotation_share"):
+        assert all(key in row for row in rows), key
+    assert sum("val_success_rate" in row for row in rows) == 2
+    logged = (out / "progress.csv").read_text()
+    assert all(f"\n{name}," in logged for name in ("warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo"))
+    # export.pt is what eval loads.
+    from tandem3d_ms.cli import Eval, run_eval
+
+    summary = run_eval(Eval(checkpoint=out / "export.pt", episodes=2, num_envs=1, max_episode_steps=40))
+    assert summary["episodes"] == 2
+    # The folder holds a run: starting again without --resume or --overwrite is refused, in one line.
+    again = _train("--recipe", "smoke", "--out", out, check_rc=False)
+    assert again.returncode == 2 and "holds a run" in again.stderr and again.stderr.count("\n") == 1
+    assert (out / "export.pt").stat().st_size > 0
+
+
+@requires_objects
+def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path):
+    """kill -9 in the DAgger rounds, then --resume: the same networks as a run never killed."""
+    sizes = ["--recipe", "smoke", "--no-tensorboard", "--dagger.rounds", "4", "--ppo.total-timesteps", "0",
+             "--trajectories.episodes", "0"]
+    whole = tmp_path / "whole"
+    _train(*sizes, "--out", whole, timeout=900)
+    killed = tmp_path / "killed"
+    process = subprocess.Popen([*TRAIN, *sizes, "--out", str(killed)], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        try:
+            state = load_checkpoint(killed / "state.pt", require=("phase", "progress"))
+            if state["phase"] == "dagger" and json.loads(state["progress"]).get("round", 0) >= 1:
+                break
+        except Exception:  # not written yet
+            pass
+        time.sleep(0.1)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (killed / "export.pt").exists()
+    _train(*sizes, "--out", killed, "--resume", timeout=900)
+    a = torch.load(whole / "export.pt", weights_only=True)
+    b = torch.load(killed / "export.pt", weights_only=True)
+    for part in ("explorer", "discriminator"):
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), (part, key)
+    rounds = [r["iteration"] for r in json.loads(b["history"]) if r["phase"] == "dagger"]
+    assert rounds == [1, 2, 3, 4]
+    assert [p["name"] for p in b["phases"]] == [p["name"] for p in a["phases"]]
+
+
+# ---------------------------------------------------------------------- refusals
+def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
+    for args, says in [(["--recipe", "nope"], "--recipe='nope'"), (["--seed", "64"], "seed=64"),
+                       (["--ppo.total-timesteps", "-5"], "--ppo.total-timesteps=-5"),
+                       (["--dagger.beta", "1.5"], "--dagger.beta=1.5"),
+                       (["--synthetic-fraction", "0.8", "--demo-fraction", "0.5"], "at most 1"),
+                       (["--init", str(tmp_path / "missing.pt")], "does not exist")]:
+        result = _train("--recipe", "smoke", "--out", tmp_path / "run", *args, check_rc=False, timeout=120)
+        assert result.returncode == 2, (args, result.stderr[-500:])
+        assert says in result.stderr and result.stderr.strip().count("\n") == 0, (args, result.stderr)
+    assert not (tmp_path / "run").exists()  # nothing was started
+    resume = _train("--recipe", "smoke", "--out", tmp_path / "empty", "--resume", check_rc=False, timeout=120)
+    assert resume.returncode == 2 and "holds no run to resume" in resume.stderr
+
+
+def test_a_resumed_run_must_have_its_recipe(tmp_path):
+    from tandem3d_ms.train.pipeline import RunFolderError, check_run_folder
+    from tandem3d_ms.train.recipes import to_dict
+
+    recipe = preset("smoke")
+    (tmp_path / "recipe.json").write_text(json.dumps(to_dict(recipe)))
+    check_run_folder(tmp_path, recipe, resume=True, overwrite=False)
+    import dataclasses
+
+    longer = dataclasses.replace(recipe, ppo=dataclasses.replace(recipe.ppo, total_timesteps=10_000))
+    check_run_folder(tmp_path, longer, resume=True, overwrite=False)  # training on for longer is fine
+    other = dataclasses.replace(recipe, noise="high")
+    with pytest.raises(RunFolderError, match="noise='low'"):
+        check_run_folder(tmp_path, other, resume=True, overwrite=False)
+    with pytest.raises(RunFolderError, match="holds a run"):
+        check_run_folder(tmp_path, recipe, resume=False, overwrite=False)
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_presets_pass_their_own_checks(name):
+    assert check(preset(name)).name == name
+
+
+# ---------------------------------------------------------------------- PPO's pieces
+def test_the_critic_can_be_kept_from_moving_the_policy():
+    from tandem3d_ms.models import Explorer
+    from tandem3d_ms.train.ppo import policy
+
+    explorer = Explorer(recency=True, counters=True)
+    points = torch.randn(4, 9, explorer.channels)
+    mask = torch.ones(4, 9, dtype=torch.bool)
+    _, value = policy(explorer, points, mask, detach_critic=True, mask_rotations=False)
+    value.sum().backward()
+    assert all(p.grad is None or not p.grad.any() for p in explorer.encoder.parameters())
+    assert all(p.grad is None or not p.grad.any() for p in explorer.actor.parameters())
+    explorer.zero_grad()
+    _, value = policy(explorer, points, mask, detach_critic=False, mask_rotations=False)
+    value.sum().backward()
+    assert any(p.grad is not None and p.grad.any() for p in explorer.encoder.parameters())
+    logits, _ = policy(explorer, points, mask, detach_critic=True, mask_rotations=True)
+    probs = logits.softmax(-1)
+    assert probs[:, 6:].max() < 1e-6 and torch.allclose(probs[:, :6].sum(-1), torch.ones(4))
+
+
+def test_the_recovery_can_count_from_the_newest_new_point():
+    """Pressing one spot again and again gives readings but no new point: with new_point the recovery
+    starts `lost_after` steps after the last new point; without it, it waits for a step without a reading."""
+    from tandem3d_ms.explorers import START_HEIGHT, UP, newest_point_step, recovery_action
+
+    readings = np.zeros((8, 6), np.float32)
+    readings[:, 3:] = [1.0, 0.0, 0.0]  # a side
+    readings[0, :3] = [0.05, 0.0, 0.10]
+    readings[1:, :3] = [0.0, 0.0, 0.10]  # the second reading 5 cm from the first, the rest on its spot
+    readings[2:, 0] += 0.0005
+    obs = dict(num_readings=np.array(8), readings=readings, reading_steps=np.arange(1, 9) * 3,  # steps 3 .. 24
+               steps=np.array(25), tip_pos=np.array([0.05, 0.0, START_HEIGHT - 0.1]), tip_axis=np.array([0, 0, 1.0]))
+    assert newest_point_step(obs, 0.01) == 6
+    assert recovery_action(obs, 20) is None and recovery_action(obs, 20, new_point=True) is None  # 19 steps
+    obs["steps"] = np.array(26)  # 20 steps since the last new point, 2 since the last reading
+    assert recovery_action(obs, 20, new_point=True) == UP
+    assert recovery_action(obs, 20) is None
+    readings[7, 0] = -0.05  # the newest reading is a new point after all
+    assert newest_point_step(obs, 0.01) == 24 and recovery_action(obs, 20, new_point=True) is None
+
+
+def test_truncated_episodes_are_bootstrapped_and_terminated_ones_are_not():
+    """GAE on a rollout where env 0's episode is cut (its reward holds gamma * V(final obs), as the trainer
+    adds) and env 1's terminates: the cut one's advantage sees the value beyond the cut."""
+    from tandem3d_ms.train.ppo import gae
+
+    gamma = 0.9
+    rewards = torch.tensor([[0.0, 0.0], [gamma * 2.0, 1.0]])  # step 1: env 0 cut (V(final) = 2), env 1 ends
+    values = torch.tensor([[1.0, 1.0], [1.5, 0.5]])
+    dones = torch.zeros(2, 2)
+    advantages, returns = gae(rewards, values, dones, torch.tensor([7.0, 7.0]), torch.tensor([1.0, 1.0]), gamma, 1.0)
+    assert returns[1].tolist() == pytest.approx([1.8, 1.0])
+    assert returns[0].tolist() == pytest.approx([gamma * 1.8, gamma * 1.0])

@@ -1,0 +1,438 @@
+"""The imitation phases of a recipe, each a function of the shared ``TrainState``, in the order they run.
+
+demonstrations -> warm_start -> behaviour_cloning -> dagger -> trajectories (then ``train.ppo.ppo``).
+Each phase returns at once when its recipe size is 0 or when it finished before a resume, saves its
+progress to state.pt every checkpoint interval, and picks up from there when the run is resumed.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from tandem3d_ms.checkpoint import save_checkpoint
+from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
+                                        save_demonstrations, step_batch)
+from tandem3d_ms.models import trim
+from tandem3d_ms.recognition import explorer_batch, make_recognition_envs, readings_batch
+from tandem3d_ms.seeds import training_seeds
+from tandem3d_ms.train.state import PhaseClock, TrainState, discriminator_step
+
+
+# ---------------------------------------------------------------------- shared pieces
+def env_kwargs(state: TrainState) -> dict:
+    """The env's settings for every phase: noise, objects."""
+    recipe = state.recipe
+    kwargs = dict(noise=recipe.noise, object_dir=state.object_dir)
+    kwargs.update({k: getattr(recipe, k) for k in ("contact_prob", "localization_mean") if getattr(recipe, k) is not None})
+    if recipe.object_ids:
+        kwargs["object_ids"] = tuple(recipe.object_ids)
+    if recipe.noise_levels is not None:
+        kwargs["noise_levels"] = tuple(recipe.noise_levels)
+    return kwargs
+
+
+class DiscriminatorBatches:
+    """Discriminator batches mixed from sources by share: `batch(main)` takes `recipe.synthetic_fraction` from
+    synthetic touches and `recipe.demo_fraction` from demonstrations, `main` (n -> batch) filling the rest;
+    every cloud is then displaced along its normals by up to `recipe.jitter` (robustness to localisation noise)."""
+
+    def __init__(self, state: TrainState, demo_share: float | None = None):
+        self.state, recipe = state, state.recipe
+        self.demo_share = recipe.demo_fraction if demo_share is None else demo_share
+        self.sampler = None
+        if recipe.synthetic_fraction > 0:
+            from tandem3d_ms.noise import make_noise
+            from tandem3d_ms.objects import YCB10, resolve_objects
+            from tandem3d_ms.synthetic import TouchSampler
+
+            ids = list(recipe.object_ids) or list(YCB10)
+            self.sampler = TouchSampler([a.surface for a in resolve_objects(ids, state.object_dir)], seed=recipe.seed)
+            self.noise = make_noise(recipe.noise, **{k: v for k, v in env_kwargs(state).items()
+                                                     if k in ("contact_prob", "localization_mean")})
+
+    def synthetic(self, n):
+        clouds, mask, labels = self.sampler.sample(self.state.rng, n, self.noise, max_points=self.state.recipe.max_points)
+        return torch.from_numpy(clouds), torch.from_numpy(mask), torch.from_numpy(labels)
+
+    def demonstrations(self, n):
+        return cloud_batch(self.state.demos, self.state.rng, n, self.state.recipe.max_points)
+
+    def batch(self, main):
+        recipe, parts, left = self.state.recipe, [], self.state.recipe.disc_batch
+        has_demo_clouds = any(len(d["readings"]) for d in self.state.demos)
+        for share, draw in [(recipe.synthetic_fraction if self.sampler else 0.0, self.synthetic),
+                            (self.demo_share if has_demo_clouds else 0.0, self.demonstrations)]:
+            n = min(left, int(round(recipe.disc_batch * share)))
+            if n > 0:
+                parts.append(draw(n))
+                left -= n
+        if left > 0:
+            parts.insert(0, main(left))
+        width = max(part[0].shape[1] for part in parts)  # sources trim their clouds to their longest: pad
+        pad = lambda t: torch.nn.functional.pad(t, (0, 0, 0, width - t.shape[1]) if t.dim() == 3 else  # noqa: E731
+                                                (0, width - t.shape[1]))
+        clouds, mask, labels = torch.cat([pad(p[0]) for p in parts]), torch.cat([pad(p[1]) for p in parts]), \
+            torch.cat([p[2] for p in parts])
+        if recipe.jitter > 0:  # along the surface (perpendicular to the normal), Rayleigh-distributed distances
+            g = self.state.generator
+            mean = torch.rand(len(clouds), 1, 1, generator=g) * recipe.jitter
+            normals = clouds[..., 3:]
+            step = torch.randn(*clouds.shape[:2], 3, generator=g)
+            step = step - (step * normals).sum(-1, keepdim=True) * normals  # onto the tangent plane
+            step = step / step.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+            distance = (mean / np.sqrt(np.pi / 2)) * torch.sqrt(-2 * torch.log(torch.rand(*clouds.shape[:2], 1,
+                                                                                            generator=g).clamp_min(1e-9)))
+            clouds = torch.cat([clouds[..., :3] + distance * step, normals], -1) * mask[..., None]
+        return clouds, mask, labels
+
+    def step(self, main) -> tuple[float, float]:
+        clouds, mask, labels = self.batch(main)
+        device = self.state.device
+        return discriminator_step(self.state.discriminator, self.state.disc_optimizer, clouds.to(device),
+                                  mask.to(device), labels.to(device))
+
+
+def compute_threads(state: TrainState, alone: bool) -> None:
+    """Torch threads of the main process: every core while no worker runs (`alone`), else the recipe's."""
+    import os
+
+    torch.set_num_threads((os.cpu_count() or 1) if alone else state.recipe.threads)
+
+
+def set_lr(optimizer, lr: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = float(lr)
+
+
+def explorer_step(state: TrainState, loss) -> None:
+    state.optimizer.zero_grad()
+    loss.backward()
+    nn.utils.clip_grad_norm_(state.explorer.parameters(), state.recipe.ppo.max_grad_norm)
+    state.optimizer.step()
+
+
+def demo_losses(state: TrainState, n: int):
+    """Behaviour-cloning loss of the actor and the critic's loss on the labelled returns, on n demonstration
+    steps (the critic's is 0 where no step has a return)."""
+    recipe = state.recipe
+    points, mask, actions, returns = step_batch(state.demos, state.rng, n, recipe.max_points, recipe.recency,
+                                                guesses=recipe.all_in_one, counters=recipe.counters)
+    logits, value = state.explorer(points.to(state.device), mask.to(state.device))
+    returns, actions = returns.to(state.device), actions.to(state.device)
+    known = ~torch.isnan(returns)
+    value_loss = 0.5 * ((value[known] - returns[known]) ** 2).mean() if known.any() else value.sum() * 0
+    return nn.functional.cross_entropy(logits, actions), value_loss
+
+
+def ensure_returns(state: TrainState) -> None:
+    """Label the demonstrations' returns with the discriminator as it is now (critic targets), once."""
+    if state.demos and "returns" not in state.demos[0]:
+        ended = label_returns(state.discriminator.cpu().eval(), state.demos, state.recipe.threshold,
+                              state.recipe.ppo.gamma, state.recipe.max_points)
+        state.discriminator.to(state.device).train()
+        save_demonstrations(state.out / "demonstrations.pt", state.demos)  # a resumed run reads the same targets
+        print(f"the discriminator ends {ended:.0%} of the demonstrations")
+
+
+def export(state: TrainState, path, **keys):
+    """A checkpoint evaluation can run: the networks, how the explorer moves, and the run's record."""
+    recipe = state.recipe
+    extra = dict(recovery_after=recipe.recovery_after, recovery_unstick=recipe.recovery_unstick,
+                 recovery_new_point=recipe.recovery_new_point) if recipe.recovery_after else {}
+    import json
+
+    from tandem3d_ms.train.recipes import to_dict
+
+    return save_checkpoint(path, dict(
+        {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in state.networks().items()}, greedy=True, **extra,
+        recipe=recipe.name, recipe_settings=json.dumps(to_dict(recipe)), phases=list(state.phases),
+        global_step=state.global_step, history=json.dumps(state.history), **keys))
+
+
+# ---------------------------------------------------------------------- 1. demonstrations
+def demonstrations(state: TrainState) -> None:
+    cfg, recipe, path = state.recipe.demonstrations, state.recipe, state.out / "demonstrations.pt"
+    if cfg.episodes == 0:
+        return
+    if state.done("demonstrations"):
+        state.demos = load_demonstrations(path)
+        return
+    clock = PhaseClock(state, "demonstrations")
+    recorded = int(state.resumed("demonstrations").get("recorded", 0))
+    state.demos = load_demonstrations(path)[:recorded] if recorded else []
+    seeds = training_seeds("demonstrations", recipe.seed, cfg.episodes)
+    kwargs = dict(epsilon=cfg.epsilon) if cfg.explorer in ("contour", "edge-follower") else {}
+    if cfg.explorer == "contour":
+        kwargs.update(tangent_steps=cfg.tangent_steps, back_off=cfg.back_off)
+    if cfg.explorer == "info-gain":
+        kwargs = dict(discriminator=state.discriminator.cpu().eval(), max_points=recipe.max_points)
+    while len(state.demos) < cfg.episodes:
+        first = len(state.demos)
+        count = min(cfg.chunk, cfg.episodes - first)
+        state.demos += record_demonstrations(count, cfg.steps, recipe.num_envs, explorer=cfg.explorer,
+                                             explorer_kwargs=kwargs, seed=seeds[first], **env_kwargs(state))
+        state.played("demonstrations", seeds[first:first + count])
+        save_demonstrations(path, state.demos)
+        clock.env_steps += count * cfg.steps
+        state.global_step += count * cfg.steps
+        clock.save(recorded=len(state.demos))
+        print(f"demonstrations: {len(state.demos)}/{cfg.episodes} ({clock.elapsed():.0f} s)")
+    state.discriminator.to(state.device).train()
+    clock.finish()
+
+
+# ---------------------------------------------------------------------- 2. discriminator warm start
+def warm_start(state: TrainState) -> None:
+    cfg = state.recipe.warm_start
+    if cfg.steps == 0 or state.done("warm_start"):
+        return
+    clock = PhaseClock(state, "warm_start")
+    compute_threads(state, alone=True)
+    batches = DiscriminatorBatches(state, demo_share=0.0)
+    has_clouds = any(len(d["readings"]) for d in state.demos)
+    if not has_clouds and batches.sampler is None:
+        raise ValueError("--warm-start.steps needs demonstrations with readings or --synthetic-fraction > 0")
+    main = batches.demonstrations if has_clouds else batches.synthetic
+    losses = []
+    for step in range(int(state.resumed("warm_start").get("step", 0)) + 1, cfg.steps + 1):
+        progress = (step - 1) / max(1, cfg.steps - 1)  # cosine decay to a tenth
+        set_lr(state.disc_optimizer, cfg.learning_rate * (0.1 + 0.45 * (1 + np.cos(np.pi * progress))))
+        losses.append(batches.step(main))
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            loss, accuracy = map(float, np.mean(losses, axis=0))
+            losses = []
+            state.log(phase="warm_start", iteration=step, wall_time=round(clock.elapsed(), 1), disc_loss=loss,
+                      disc_accuracy=accuracy)
+            print(f"discriminator warm start {step}/{cfg.steps}: loss {loss:.3f}, accuracy {accuracy:.2f}")
+            clock.save(step=step)
+    clock.finish()
+
+
+# ---------------------------------------------------------------------- 3. behaviour cloning
+def behaviour_cloning(state: TrainState) -> None:
+    cfg, recipe = state.recipe.behaviour_cloning, state.recipe
+    if cfg.steps == 0 or state.done("behaviour_cloning"):
+        return
+    clock = PhaseClock(state, "behaviour_cloning")
+    compute_threads(state, alone=True)
+    ensure_returns(state)
+    set_lr(state.optimizer, 3e-4)
+    actor_losses, value_losses = [], []
+    for step in range(int(state.resumed("behaviour_cloning").get("step", 0)) + 1, cfg.steps + 1):
+        actor_loss, value_loss = demo_losses(state, cfg.batch)
+        explorer_step(state, actor_loss + recipe.ppo.vf_coef * value_loss)
+        actor_losses.append(float(actor_loss.detach()))
+        value_losses.append(float(value_loss.detach()))
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            state.log(phase="behaviour_cloning", iteration=step, wall_time=round(clock.elapsed(), 1),
+                      policy_loss=float(np.mean(actor_losses)), value_loss=float(np.mean(value_losses)))
+            print(f"behaviour cloning {step}/{cfg.steps}: actor loss {np.mean(actor_losses):.3f}, "
+                  f"value loss {np.mean(value_losses):.4f}")
+            actor_losses, value_losses = [], []
+            clock.save(step=step)
+    clock.finish()
+
+
+# ---------------------------------------------------------------------- shared by DAgger and PPO
+def book_step(state: TrainState, obs: dict, info: dict, done: np.ndarray, episodes: list, phase: str) -> None:
+    """Book a vector-env step: finished episodes' stats, the seeds of the episodes that started, and the
+    labelled cloud of every env that touched or finished, for the discriminator's buffer."""
+    final = info.get("final_info", {})
+    step_obs = {k: np.array(v) for k, v in obs.items()}
+    labels = np.asarray(info["object_id"]).copy()
+    for i in np.flatnonzero(done):
+        for key in ("readings", "num_readings"):
+            step_obs[key][i] = info["final_obs"][i][key]
+        labels[i] = final["object_id"][i]
+        episodes.append(dict(success=bool(final["success"][i]), length=int(final["count_steps"][i]),
+                             points=int(final["num_readings"][i])))
+    if done.any():
+        state.played(phase, np.asarray(info["episode_seed"])[done])
+    fresh = np.flatnonzero((np.asarray(step_obs["num_readings"]) > 0) & (np.asarray(info["touched_object"]) | done))
+    if len(fresh):
+        clouds, mask = readings_batch(step_obs["readings"][fresh], step_obs["num_readings"][fresh],
+                                      state.recipe.max_points)
+        state.buffer.add(clouds, mask, labels[fresh])
+
+
+def episode_stats(episodes: list[dict]) -> dict:
+    """Mean success, length and readings of finished episodes (NaN when none finished)."""
+    mean = lambda key: float(np.mean([e[key] for e in episodes])) if episodes else float("nan")  # noqa: E731
+    return dict(success_rate=mean("success"), episode_length=mean("length"), episode_points=mean("points"))
+
+
+def recognition_envs(state: TrainState, max_episode_steps: int):
+    """The phase's worker envs.  Built with the torch generator set aside: the vector env builds one env (and its
+    discriminator) in this process too, and a resumed run must draw the same numbers as one never stopped."""
+    recipe = state.recipe
+    with torch.random.fork_rng(devices=[]):
+        return make_recognition_envs(recipe.num_envs, recipe.threshold, recipe.max_points,
+                                     recogniser="none" if recipe.all_in_one else "network", seeded=True,
+                                     num_objects=state.discriminator.num_objects,
+                                     max_episode_steps=max_episode_steps, **env_kwargs(state))
+
+
+def send_discriminator(state: TrainState, envs) -> None:
+    if not state.recipe.all_in_one:
+        envs.call("set_discriminator_state", {k: v.cpu() for k, v in state.discriminator.state_dict().items()})
+
+
+def explorer_inputs(state: TrainState, obs: dict):
+    recipe = state.recipe
+    points, mask = explorer_batch(obs, recipe.max_points, width=recipe.max_points, recency=recipe.recency,
+                                  counters=recipe.counters)
+    return points.to(state.device), mask.to(state.device)
+
+
+# ---------------------------------------------------------------------- 4. DAgger
+def dagger(state: TrainState) -> None:
+    """The explorer runs recognition episodes; the contour expert (a function of the observation) labels every
+    state it visits; the explorer learns all labels so far (half the batch) and the demonstrations (the
+    other half, whose returns keep the critic learning); the discriminator learns the clouds collected."""
+    cfg, recipe = state.recipe.dagger, state.recipe
+    if cfg.rounds == 0 or state.done("dagger"):
+        return
+    from tandem3d_ms.explorers import ContourExplorer
+
+    clock = PhaseClock(state, "dagger")
+    compute_threads(state, alone=False)
+    ensure_returns(state)
+    expert = ContourExplorer(tangent_steps=recipe.demonstrations.tangent_steps, back_off=recipe.demonstrations.back_off)
+    batches = DiscriminatorBatches(state)
+    set_lr(state.optimizer, 3e-4)
+    set_lr(state.disc_optimizer, recipe.disc_learning_rate * 0.1)
+    envs = recognition_envs(state, 2000)
+    send_discriminator(state, envs)
+    half = max(1, recipe.ppo.num_steps * recipe.num_envs // recipe.ppo.num_minibatches // 2)
+    try:
+        for round_ in range(int(state.resumed("dagger").get("round", 0)) + 1, cfg.rounds + 1):
+            beta = cfg.beta * (1 - (round_ - 1) / max(1, cfg.rounds - 1))
+            first = training_seeds("dagger", recipe.seed, 1, first=(round_ - 1) * 10_000)[0]
+            obs, info = envs.reset(seed=[first + i for i in range(recipe.num_envs)])
+            state.played("dagger", info["episode_seed"])
+            object_ids = np.asarray(info["object_id"]).copy()
+            episodes = []
+            for _ in range(cfg.steps):
+                points, mask = explorer_inputs(state, obs)
+                with torch.no_grad():
+                    logits, _ = state.explorer(points, mask)
+                student = torch.distributions.Categorical(logits=logits).sample().cpu()
+                labels = torch.tensor([expert.expert_action({k: v[i] for k, v in obs.items()})
+                                       for i in range(recipe.num_envs)])
+                if recipe.all_in_one:  # the teacher guesses the object once the discriminator is sure of it
+                    clouds, cloud_mask = readings_batch(obs["readings"], obs["num_readings"], recipe.max_points)
+                    _, _, confidence = state.discriminator.cpu().predict(clouds, cloud_mask)
+                    state.discriminator.to(state.device)
+                    sure = (confidence > recipe.threshold) & torch.as_tensor(np.asarray(obs["num_readings"]) > 0)
+                    labels = torch.where(sure, 12 + torch.as_tensor(object_ids), labels)
+                state.dagger.add(points.cpu(), mask.cpu(), labels)
+                take = torch.where(torch.rand(recipe.num_envs, generator=state.generator) < beta, labels, student)
+                obs, _, terminated, truncated, info = envs.step(take.numpy())
+                book_step(state, obs, info, np.logical_or(terminated, truncated), episodes, "dagger")
+                object_ids = np.asarray(info["object_id"]).copy()  # a finished env's entry is its next episode's
+            clock.env_steps += cfg.steps * recipe.num_envs
+            state.global_step += cfg.steps * recipe.num_envs
+            bc_loss = value_loss = torch.tensor(float("nan"))
+            for _ in range(cfg.bc_steps):
+                points, mask, labels = state.dagger.sample(state.generator, half if state.demos else 2 * half)
+                logits, _ = state.explorer(*(t.to(state.device) for t in trim(points, mask)))
+                bc_loss = nn.functional.cross_entropy(logits, labels.to(state.device))
+                value_loss = torch.zeros((), device=state.device)
+                if state.demos:
+                    demo_actor_loss, value_loss = demo_losses(state, half)
+                    bc_loss = 0.5 * (bc_loss + demo_actor_loss)
+                explorer_step(state, bc_loss + recipe.ppo.vf_coef * value_loss)
+            stats = [batches.step(lambda n: state.buffer.sample(state.generator, n))
+                     for _ in range(cfg.disc_updates if state.buffer.size else 0)]
+            disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0)) if stats else (float("nan"),) * 2
+            send_discriminator(state, envs)
+            row = dict(phase="dagger", iteration=round_, wall_time=round(clock.elapsed(), 1), episodes=len(episodes),
+                       **episode_stats(episodes), disc_accuracy=disc_accuracy, disc_loss=disc_loss,
+                       policy_loss=float(bc_loss.detach()), value_loss=float(value_loss.detach()))
+            state.log(**row)
+            print(f"DAgger round {round_}/{cfg.rounds}: {len(episodes)} episodes, success {row['success_rate']:.2f}, "
+                  f"length {row['episode_length']:.0f}, imitation loss {row['policy_loss']:.3f}, "
+                  f"discriminator accuracy {disc_accuracy:.2f}")
+            clock.save(round=round_)
+    finally:
+        envs.close()
+    clock.finish()
+
+
+# ---------------------------------------------------------------------- 5. trajectories
+def trajectories(state: TrainState) -> None:
+    """The explorer's own episodes as evaluation moves it (greedy, the recovery), nothing ending them; the
+    discriminator is fine-tuned on every prefix of their clouds, scored as the stopper of held-out ones, and
+    its weights finally moved back towards its start by `interpolation` (WiSE-FT)."""
+    from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
+                                          save_trajectories, stopping_summary)
+
+    cfg, recipe, path = state.recipe.trajectories, state.recipe, state.out / "trajectories.pt"
+    if cfg.episodes == 0:
+        return
+    if state.done("trajectories"):
+        state.trajectories, state.held_out = load_trajectories(path)
+        return
+    clock = PhaseClock(state, "trajectories")
+    saved = state.resumed("trajectories")
+    recorded, held = int(saved.get("recorded", 0)), int(saved.get("held", 0))
+    if recorded or held:
+        state.trajectories, state.held_out = load_trajectories(path)
+        state.trajectories, state.held_out = state.trajectories[:recorded], state.held_out[:held]
+    explorer_file = export(state, state.out / "trajectory_explorer.pt")
+    for kind, total, steps, phase in [("trajectories", cfg.episodes, cfg.steps, "trajectories"),
+                                      ("held_out", cfg.val_episodes, cfg.val_steps, "held-out")]:
+        seeds = training_seeds(phase, recipe.seed, total)
+        while len(getattr(state, kind)) < total:
+            first = len(getattr(state, kind))
+            count = min(cfg.chunk, total - first)
+            more = record_trajectories(explorer_file, count, steps, seeds[first], recipe.num_envs,
+                                       recovery_after=recipe.recovery_after, **env_kwargs(state))
+            setattr(state, kind, getattr(state, kind) + more)
+            state.played(phase, seeds[first:first + count])
+            save_trajectories(path, state.trajectories, state.held_out)
+            clock.env_steps += count * steps
+            state.global_step += count * steps
+            clock.save(recorded=len(state.trajectories), held=len(state.held_out))
+            print(f"{kind}: {len(getattr(state, kind))}/{total} ({clock.elapsed():.0f} s)")
+    compute_threads(state, alone=True)
+    prefixes = all_prefixes(state.trajectories)
+    if len(prefixes) == 0:
+        raise ValueError(f"the {len(state.trajectories)} trajectories hold no reading; record more or longer ones "
+                         f"(--trajectories.episodes, --trajectories.steps={cfg.steps})")
+    batches = DiscriminatorBatches(state)
+    main = lambda n: prefix_batch(state.trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],  # noqa: E731
+                                  recipe.max_points, state.rng)
+    set_lr(state.disc_optimizer, cfg.learning_rate)
+    if "start" not in state.extra:
+        state.extra["start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}
+
+    def scores():
+        if not state.held_out:
+            return {}
+        score = stopping_summary(state.discriminator.cpu(), state.held_out, recipe.threshold, recipe.max_points)
+        state.discriminator.to(state.device)
+        return dict(episodes=score["episodes"], val_success_rate=score["success_rate"],
+                    val_actions_mean=score["actions_mean"])
+
+    losses = []
+    for step in range(int(saved.get("step", 0)) + 1, cfg.disc_steps + 1):
+        losses.append(batches.step(main))
+        if step % cfg.eval_every == 0 or step == cfg.disc_steps:
+            loss, accuracy = map(float, np.mean(losses, axis=0))
+            losses = []
+            row = dict(phase="trajectories", iteration=step, wall_time=round(clock.elapsed(), 1), disc_loss=loss,
+                       disc_accuracy=accuracy, **scores())
+            state.log(**row)
+            print(f"discriminator fine-tuning {step}/{cfg.disc_steps}: loss {loss:.3f}, held out: success "
+                  f"{row.get('val_success_rate', float('nan')):.3f}, #actions {row.get('val_actions_mean', float('nan')):.1f}")
+            if step == cfg.disc_steps and cfg.interpolation < 1.0:  # before the save, so a resume redoes neither
+                start = state.extra["start"]
+                state.discriminator.load_state_dict({
+                    k: cfg.interpolation * v + (1.0 - cfg.interpolation) * start[k].to(v.device)
+                    if v.is_floating_point() else v for k, v in state.discriminator.state_dict().items()})
+                state.log(phase="trajectories-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
+                          **scores())
+            clock.save(recorded=len(state.trajectories), held=len(state.held_out), step=step)
+    clock.finish()

@@ -1,0 +1,290 @@
+"""Training recipes: every phase's settings in one dataclass, and the presets ``tandem3d train --recipe`` runs.
+
+A recipe runs its phases in this order, each skipped when its size is 0:
+
+=================  ======================================================================================
+demonstrations     episodes of a scripted explorer (the contour expert), no network in the loop
+warm_start         the discriminator on the demonstrations' clouds and synthetic touches
+behaviour_cloning  the explorer's actor on the demonstrations' moves, its critic on their returns
+dagger             the explorer runs, the expert labels every state it visits, the explorer learns them
+trajectories       the explorer's own uncut episodes; the discriminator is fine-tuned on their prefixes
+(imitation)        the networks so far are exported as ``imitation.pt``: what PPO has to beat
+ppo                PPO co-training on the paper's reward, the discriminator learning the explorer's clouds
+=================  ======================================================================================
+
+``low`` and ``high`` rebuild the shipped checkpoints; ``smoke`` runs every phase at tiny sizes (CI).
+Override any field on the command line, e.g. ``tandem3d train --recipe low --ppo.total-timesteps 400000``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+
+@dataclass
+class Demonstrations:
+    episodes: int = 0
+    """scripted episodes (0: no demonstrations)"""
+    steps: int = 150
+    """moves per episode"""
+    explorer: Literal["contour", "edge-follower", "touch-seeking", "random", "not-go-back", "info-gain"] = "contour"
+    epsilon: float = 0.05
+    """share of uniformly random moves (contour and edge-follower)"""
+    tangent_steps: int = 1
+    """the contour expert's steps along the surface between side readings (also its DAgger labels)"""
+    back_off: bool = False
+    """the contour expert backs off after every reading (False: only after one that came at once)"""
+    chunk: int = 200
+    """episodes recorded between saves (a killed run loses at most one chunk)"""
+
+
+@dataclass
+class WarmStart:
+    steps: int = 0
+    """discriminator steps, the learning rate decaying (cosine) to a tenth"""
+    learning_rate: float = 1e-3
+    checkpoint_every: int = 500
+
+
+@dataclass
+class BehaviourCloning:
+    steps: int = 0
+    """explorer steps on demonstration (input, move) pairs; the critic on their returns"""
+    batch: int = 128
+    checkpoint_every: int = 500
+
+
+@dataclass
+class Dagger:
+    rounds: int = 0
+    steps: int = 256
+    """rollout steps per env and round"""
+    bc_steps: int = 300
+    """explorer steps per round (half on the expert's labels, half on demonstrations)"""
+    beta: float = 0.2
+    """share of the expert's own moves executed in the first round, falling linearly to 0 in the last"""
+    disc_updates: int = 64
+    """discriminator steps per round, on the clouds the rollouts collected"""
+
+
+@dataclass
+class Trajectories:
+    episodes: int = 0
+    """trajectories of the explorer as evaluation moves it (greedy, with the recovery), nothing ending them"""
+    steps: int = 100
+    val_episodes: int = 0
+    """held-out trajectories: the discriminator as their stopper is scored on them"""
+    val_steps: int = 200
+    disc_steps: int = 4000
+    learning_rate: float = 1e-4
+    interpolation: float = 0.5
+    """the fine-tuned weights' share after the last step (WiSE-FT; 1: the fine-tuned weights alone)"""
+    eval_every: int = 500
+    chunk: int = 250
+    """trajectories recorded between saves"""
+
+
+@dataclass
+class PPO:
+    total_timesteps: int = 0
+    """env steps of co-training (0: no PPO)"""
+    num_steps: int = 256
+    """rollout steps per env and iteration"""
+    learning_rate: float = 3e-5
+    anneal_lr: bool = True
+    gamma: float = 0.995
+    """discount: with 0.995 an episode 4 steps shorter is worth 2 % more return"""
+    gae_lambda: float = 0.95
+    num_minibatches: int = 4
+    update_epochs: int = 2
+    clip_coef: float = 0.1
+    clip_vloss: bool = True
+    ent_coef: float = 0.003
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: Optional[float] = 0.02
+    """stop an iteration's epochs once approx_kl passes this (None: never)"""
+    critic_warmup_iterations: int = 10
+    """iterations at the start in which only the critic learns (the actor frozen)"""
+    kl_coef: float = 1.0
+    """weight of KL(start policy || policy) in the loss, falling linearly to `kl_coef_final`"""
+    kl_coef_final: float = 0.05
+    detach_critic: bool = True
+    """the critic's gradients stop at the shared encoder, so value learning does not move the policy"""
+    max_episode_steps: int = 200
+    """training episodes are cut here (bootstrapped from the critic); validation runs the full 2,000"""
+    disc_updates: int = 4
+    """discriminator steps per iteration, on the explorer's labelled clouds"""
+    disc_learning_rate: float = 3e-5
+    mask_rotations: bool = False
+    """forbid the six rotation moves (the ablation of the explorer's rotations)"""
+    validate_every: int = 20
+    """iterations between greedy validations (with the recovery, 2,000-step episodes, validation seeds)"""
+    validation_episodes: int = 200
+    """(0: no validation; the last networks are the result)"""
+    validation_steps: int = 2000
+    """the validation episodes' cap (evaluation's is 2,000)"""
+    checkpoint_every: int = 2
+
+
+@dataclass
+class Recipe:
+    """Every setting of a training run."""
+
+    name: str = "custom"
+    noise: Literal["none", "low", "high"] = "low"
+    contact_prob: Optional[float] = None
+    localization_mean: Optional[float] = None
+    object_ids: tuple[str, ...] = ()
+    """objects to train on (default: the YCB10 set)"""
+    seed: int = 0
+    """run seed in [0, 64): every phase plays episodes of its own seed block (``tandem3d_ms.seeds``)"""
+    num_envs: int = 2
+    """worker processes (one env each)"""
+    threads: int = 1
+    """torch threads of the main process (the workers take one core each)"""
+    max_points: int = 64
+    """most recent readings the networks read"""
+    threshold: float = 0.98
+    recency: bool = True
+    counters: bool = True
+    all_in_one: bool = False
+    """train the paper's All-in-one baseline: 12 moves and one guess per object, a guess ending the episode"""
+    disc_learning_rate: float = 1e-3
+    disc_batch: int = 64
+    disc_buffer: int = 4000
+    synthetic_fraction: float = 0.25
+    """share of synthetic touches in discriminator batches (warm start, DAgger, trajectories)"""
+    demo_fraction: float = 0.25
+    """share of demonstration clouds in discriminator batches after the warm start"""
+    jitter: float = 0.0
+    """discriminator clouds' readings are moved along the surface by a mean distance drawn up to this (metres),
+    as localisation noise moves them"""
+    noise_levels: Optional[tuple[float, float, float]] = None
+    """(share, contact_prob, localization_mean): in that share of every phase's episodes one kind of noise is
+    raised to a level drawn up to the given one (robustness to the paper's noise sweep; None: the preset's)"""
+    recovery_after: int = 20
+    """exports: steps without a new point before the recovery brings the finger back (0: none)"""
+    recovery_unstick: bool = True
+    recovery_new_point: bool = True
+    demonstrations: Demonstrations = field(default_factory=Demonstrations)
+    warm_start: WarmStart = field(default_factory=WarmStart)
+    behaviour_cloning: BehaviourCloning = field(default_factory=BehaviourCloning)
+    dagger: Dagger = field(default_factory=Dagger)
+    trajectories: Trajectories = field(default_factory=Trajectories)
+    ppo: PPO = field(default_factory=PPO)
+
+
+def _paper_recipe(noise: str) -> Recipe:
+    """Imitation of the sliding contour expert, a discriminator fine-tuned on the explorer's own episodes,
+    then PPO on the paper's reward."""
+    return Recipe(
+        name=noise, noise=noise, noise_levels=(0.4, 0.024, 0.010),
+        demonstrations=Demonstrations(episodes=2000, steps=150),
+        warm_start=WarmStart(steps=3000),
+        behaviour_cloning=BehaviourCloning(steps=3000),
+        dagger=Dagger(rounds=10, steps=256),
+        trajectories=Trajectories(episodes=2500, steps=100, val_episodes=300, disc_steps=4000),
+        ppo=PPO(total_timesteps=250_000),
+    )
+
+
+def _smoke() -> Recipe:
+    return Recipe(
+        name="smoke", noise="low", max_points=16, jitter=0.004, noise_levels=(0.5, 0.024, 0.010),
+        demonstrations=Demonstrations(episodes=4, steps=40, chunk=2),
+        warm_start=WarmStart(steps=4, checkpoint_every=2),
+        behaviour_cloning=BehaviourCloning(steps=4, batch=16, checkpoint_every=2),
+        dagger=Dagger(rounds=2, steps=8, bc_steps=2, disc_updates=2),
+        trajectories=Trajectories(episodes=2, steps=30, val_episodes=2, val_steps=30, disc_steps=4, eval_every=2,
+                                  chunk=1),
+        ppo=PPO(total_timesteps=64, num_steps=8, max_episode_steps=30, disc_updates=1, critic_warmup_iterations=1,
+                validate_every=2, validation_episodes=2, validation_steps=50, checkpoint_every=1),
+    )
+
+
+PRESETS = {"low": _paper_recipe("low"), "high": _paper_recipe("high"), "smoke": _smoke()}
+
+
+def preset(name: str) -> Recipe:
+    if name not in PRESETS:
+        raise ValueError(f"--recipe={name!r}; expected one of {sorted(PRESETS)}")
+    return dataclasses.replace(PRESETS[name])
+
+
+def to_dict(recipe: Recipe) -> dict:
+    return dataclasses.asdict(recipe)
+
+
+def check(recipe: Recipe) -> Recipe:
+    """Refuse settings that cannot work, one line naming the value, before any work starts."""
+    from tandem3d_ms.seeds import check_run_seed
+
+    check_run_seed(recipe.seed)
+
+    def positive(name, value, zero_ok=False):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (0 if zero_ok else 1):
+            raise ValueError(f"--{name}={value!r}; expected {'0 or more' if zero_ok else 'a positive integer'}")
+
+    def share(name, value):
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"--{name}={value!r}; expected a share in [0, 1]")
+
+    positive("num-envs", recipe.num_envs)
+    positive("threads", recipe.threads)
+    positive("max-points", recipe.max_points)
+    positive("recovery-after", recipe.recovery_after, zero_ok=True)
+    share("synthetic-fraction", recipe.synthetic_fraction)
+    share("demo-fraction", recipe.demo_fraction)
+    if recipe.synthetic_fraction + recipe.demo_fraction > 1.0:
+        raise ValueError(f"--synthetic-fraction + --demo-fraction = {recipe.synthetic_fraction + recipe.demo_fraction}"
+                         "; expected at most 1")
+    if not 0.0 < recipe.threshold <= 1.0:
+        raise ValueError(f"--threshold={recipe.threshold!r}; expected a confidence in (0, 1]")
+    from tandem3d_ms.noise import check_noise_levels
+
+    check_noise_levels(recipe.noise_levels)
+    if recipe.jitter < 0:
+        raise ValueError(f"--jitter={recipe.jitter!r}; expected metres >= 0")
+    d, w, b, g, t, p = (recipe.demonstrations, recipe.warm_start, recipe.behaviour_cloning, recipe.dagger,
+                        recipe.trajectories, recipe.ppo)
+    for name, value in [("demonstrations.episodes", d.episodes), ("warm-start.steps", w.steps),
+                        ("behaviour-cloning.steps", b.steps), ("dagger.rounds", g.rounds),
+                        ("dagger.bc-steps", g.bc_steps), ("dagger.disc-updates", g.disc_updates),
+                        ("trajectories.episodes", t.episodes), ("trajectories.val-episodes", t.val_episodes),
+                        ("trajectories.disc-steps", t.disc_steps), ("ppo.total-timesteps", p.total_timesteps),
+                        ("ppo.disc-updates", p.disc_updates), ("ppo.critic-warmup-iterations", p.critic_warmup_iterations),
+                        ("ppo.validation-episodes", p.validation_episodes)]:
+        positive(name, value, zero_ok=True)
+    for name, value in [("demonstrations.steps", d.steps), ("demonstrations.chunk", d.chunk),
+                        ("demonstrations.tangent-steps", d.tangent_steps), ("warm-start.checkpoint-every",
+                        w.checkpoint_every), ("behaviour-cloning.batch", b.batch), ("behaviour-cloning.checkpoint-every",
+                        b.checkpoint_every), ("dagger.steps", g.steps), ("trajectories.steps", t.steps),
+                        ("trajectories.val-steps", t.val_steps), ("trajectories.eval-every", t.eval_every),
+                        ("trajectories.chunk", t.chunk), ("ppo.num-steps", p.num_steps),
+                        ("ppo.num-minibatches", p.num_minibatches), ("ppo.update-epochs", p.update_epochs),
+                        ("ppo.max-episode-steps", p.max_episode_steps), ("ppo.validate-every", p.validate_every), ("ppo.validation-steps", p.validation_steps),
+                        ("ppo.checkpoint-every", p.checkpoint_every)]:
+        positive(name, value)
+    share("dagger.beta", g.beta)
+    share("trajectories.interpolation", t.interpolation)
+    share("demonstrations.epsilon", d.epsilon)
+    if (b.steps > 0 or recipe.demo_fraction > 0 and (w.steps or g.rounds)) and d.episodes < 1:
+        raise ValueError(f"--behaviour-cloning.steps={b.steps} / --demo-fraction={recipe.demo_fraction} need "
+                         f"demonstrations: --demonstrations.episodes={d.episodes!r}, expected a positive number")
+    if g.rounds > 0 and not recipe.recency:
+        raise ValueError(f"--dagger.rounds={g.rounds} needs --recency: the contour expert's moves depend on how "
+                         "recent the newest reading is")
+    if g.rounds > 0 and d.episodes > 0 and d.explorer != "contour":
+        raise ValueError(f"--dagger.rounds={g.rounds} labels with the contour expert; --demonstrations.explorer="
+                         f"{d.explorer!r} would teach another: expected 'contour'")
+    if p.total_timesteps and p.total_timesteps < recipe.num_envs * p.num_steps:
+        raise ValueError(f"--ppo.total-timesteps={p.total_timesteps}; expected 0 or at least one iteration "
+                         f"(--num-envs x --ppo.num-steps = {recipe.num_envs * p.num_steps})")
+    if p.target_kl is not None and p.target_kl <= 0:
+        raise ValueError(f"--ppo.target-kl={p.target_kl!r}; expected a positive KL or None")
+    if (recipe.num_envs * p.num_steps) % p.num_minibatches:
+        raise ValueError(f"--ppo.num-minibatches={p.num_minibatches}; expected a divisor of the batch "
+                         f"({recipe.num_envs * p.num_steps})")
+    return recipe
