@@ -1,6 +1,8 @@
-"""Success rate of a training run against env steps and against wall time, from its progress.csv.
+"""Success rate of a training run against env steps and against wall time, from its progress.csv; with
+--ppo, the PPO phase's curves against env steps: training success and episode length, validation success
+and #actions, entropy, approx_kl and KL to the start policy, explained variance, share of rotation moves.
 
-usage: python benchmarks/training_curves.py RUN_DIR [RUN_DIR ...] --out docs/results/training_curves.png
+usage: python benchmarks/training_curves.py RUN_DIR [RUN_DIR ...] --out docs/results/training_curves.png [--ppo]
 """
 from __future__ import annotations
 
@@ -11,11 +13,20 @@ from pathlib import Path
 import numpy as np
 
 
-def read(run: Path) -> dict[str, np.ndarray]:
+PPO_PANELS = [("success_rate", "training success rate"), ("episode_length", "training episode length"),
+              ("val_success_rate", "validation success rate"), ("val_actions_mean", "validation #actions"),
+              ("entropy", "policy entropy [nats]"), ("approx_kl", "approx_kl per update"),
+              ("kl_to_start", "KL(start policy || policy)"), ("explained_variance", "explained variance"),
+              ("rotation_share", "share of rotation moves")]
+
+
+def read(run: Path, phase: str | None = None) -> dict[str, np.ndarray]:
     with open(run / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
+        rows = [r for r in csv.DictReader(f) if phase is None or r["phase"] == phase]
     columns = {}
-    for key in ("global_step", "wall_time", "success_rate", "episode_length", "disc_accuracy"):
+    keys = ["global_step", "wall_time", "success_rate", "episode_length", "disc_accuracy"]
+    keys += [k for k, _ in PPO_PANELS if k not in keys and rows and k in rows[0]]
+    for key in keys:
         columns[key] = np.array([float(r[key]) if r.get(key) not in (None, "", "nan") else np.nan for r in rows])
     return columns
 
@@ -34,11 +45,33 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--out", type=Path, default=Path("docs/results/training_curves.png"))
     parser.add_argument("--window", type=int, default=10, help="iterations in the moving average")
+    parser.add_argument("--ppo", action="store_true", help="the PPO phase's curves")
     args = parser.parse_args()
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    if args.ppo:
+        fig, axes = plt.subplots(3, 3, figsize=(15, 11), dpi=100)
+        for run in args.runs:
+            c = read(run, "ppo")
+            steps = c["global_step"] - c["global_step"][0] if len(c["global_step"]) else c["global_step"]
+            for ax, (key, title) in zip(axes.flat, PPO_PANELS):
+                values = c[key]
+                shown = np.isfinite(values)
+                window = 1 if key.startswith("val_") else args.window
+                ax.plot(steps[shown], smooth(values[shown], window), marker="o" if window == 1 else None,
+                        label=run.name)
+                ax.set_title(title)
+                ax.set_xlabel("PPO env steps")
+                ax.grid(alpha=0.3)
+        axes.flat[0].legend()
+        fig.tight_layout()
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.out)
+        print(f"wrote {args.out}")
+        return
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), dpi=110)
     for run in args.runs:

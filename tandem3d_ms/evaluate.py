@@ -7,6 +7,7 @@ workers.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +88,13 @@ def print_summary(summary: dict) -> None:
 
 
 def write_json(summary: dict, path: str | Path) -> Path:
+    """Atomically: a reader never sees a half-written file."""
+    import tempfile
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(summary, indent=2))
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(summary, indent=2))
+    os.replace(tmp, path)
     return path

@@ -251,21 +251,39 @@ def test_unseeded_resets_give_new_episodes_and_a_seed_replays_them(env):
     assert len(ids) >= 6
 
 
-def test_fast_path_check_equals_dense_substepping():
-    """Skipping provably free sub-poses changes nothing: same poses, contacts and readings on >= 3,000 moves."""
+def _fast_and_dense_rollouts() -> list:
+    """Touch-seeking rollouts of 20 seeds with both path checks, in one fresh process."""
+    import tandem3d_ms  # noqa: F401  (registers the env in this process)
+
     fast, dense = make_env(path_check="fast"), make_env(path_check="dense")
-    moves = touches = 0
+    out = []
     for seed in range(20):
         a, b = touching_rollout(fast, seed, 160), touching_rollout(dense, seed, 160)
-        for (obs_a, info_a), (obs_b, info_b) in zip(a, b):
-            np.testing.assert_array_equal(obs_a["finger_pose"], obs_b["finger_pose"])
-            assert bool(info_a["blocked"]) == bool(info_b["blocked"])
-            touches += int(info_a["blocked"])
-            moves += 1
-        np.testing.assert_array_equal(a[-1][0]["readings"], b[-1][0]["readings"])
-        assert int(a[-1][1]["count_physx_queries"]) < int(b[-1][1]["count_physx_queries"])
+        out.append([(np.asarray(o["finger_pose"]), bool(i["blocked"]), np.asarray(o["readings"]),
+                     int(i["count_physx_queries"])) for o, i in (step for pair in zip(a, b) for step in pair)])
     fast.close()
     dense.close()
+    return out
+
+
+def test_fast_path_check_equals_dense_substepping():
+    """Skipping provably free sub-poses changes nothing: same poses, contacts and readings on >= 3,000 moves.
+    (Run in a fresh process: PhysX's contact points can depend on what the process simulated before.)"""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+        episodes = pool.submit(_fast_and_dense_rollouts).result()
+    moves = touches = 0
+    for steps in episodes:
+        fast, dense = steps[0::2], steps[1::2]
+        for (pose_a, blocked_a, _, _), (pose_b, blocked_b, _, _) in zip(fast, dense):
+            np.testing.assert_array_equal(pose_a, pose_b)
+            assert blocked_a == blocked_b
+            touches += int(blocked_a)
+            moves += 1
+        np.testing.assert_array_equal(fast[-1][2], dense[-1][2])
+        assert fast[-1][3] < dense[-1][3]
     assert moves >= 3000 and touches > 300
 
 

@@ -64,7 +64,7 @@ def test_discriminator_learns_synthetic_touches_far_above_chance():
     from tandem3d_ms.noise import make_noise
     from tandem3d_ms.objects import resolve_objects
     from tandem3d_ms.synthetic import TouchSampler
-    from tandem3d_ms.train.ppo import discriminator_step
+    from tandem3d_ms.train.state import discriminator_step
 
     names = ["005_tomato_soup_can", "021_bleach_cleanser", "024_bowl"]
     sampler = TouchSampler([a.surface for a in resolve_objects(names)], pool=5000, seed=0)

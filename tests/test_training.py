@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,6 +143,20 @@ def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path)
     rounds = [r["iteration"] for r in json.loads(b["history"]) if r["phase"] == "dagger"]
     assert rounds == [1, 2, 3, 4]
     assert [p["name"] for p in b["phases"]] == [p["name"] for p in a["phases"]]
+
+
+@requires_objects
+def test_a_recipe_trains_and_evaluates_on_the_objects_it_is_given(tmp_path):
+    """--object-ids: the discriminator names only those objects, and eval plays episodes on them alone."""
+    out, ids = tmp_path / "two", ["005_tomato_soup_can", "025_mug"]
+    _train("--recipe", "smoke", "--out", out, "--no-tensorboard", "--object-ids", *ids, "--dagger.rounds", "1",
+           "--trajectories.episodes", "0", "--ppo.total-timesteps", "0", timeout=900)
+    export = torch.load(out / "export.pt", weights_only=True)
+    assert export["object_ids"] == ids and export["discriminator"]["head.4.bias"].shape == (2,)
+    from tandem3d_ms.cli import Eval, run_eval
+
+    summary = run_eval(Eval(checkpoint=out / "export.pt", episodes=4, num_envs=1, max_episode_steps=30))
+    assert summary["objects"] == ids and sum(row["episodes"] for row in summary["per_object"].values()) == 4
 
 
 # ---------------------------------------------------------------------- refusals
