@@ -83,7 +83,7 @@ def test_the_smoke_recipe_runs_every_phase_and_its_export_evaluates(tmp_path):
                                      + recipe.trajectories.val_episodes * recipe.trajectories.val_steps)
     assert steps["ppo"] == recipe.ppo.total_timesteps
     assert all(p["wall_s"] > 0 for p in export["phases"])
-    assert export["greedy"] and export["recovery_after"] == 20 and export["recovery_new_point"]
+    assert export["greedy"] and export["recovery_after"] == 20 and export["recovery_unstick"] and not export["recovery_new_point"]
     for name in ("imitation.pt", "best.pt", "progress.csv", "recipe.json"):
         assert (out / name).is_file(), name
     # Every episode any phase played had a seed of that phase's block, in the training half.

@@ -167,7 +167,11 @@ class Recipe:
     recovery_after: int = 20
     """exports: steps without a new point before the recovery brings the finger back (0: none)"""
     recovery_unstick: bool = True
-    recovery_new_point: bool = True
+    recovery_new_point: bool = False
+    """count the recovery's steps from the newest new point (a reading 1 cm from every earlier one) instead of
+    the newest reading.  Off: the recovery's way back ends on the centre column's top, a spot already read,
+    so no new point comes and the recovery starts again at once (measured: the shipped low-noise networks
+    validate at 0.905 success with 304 actions with it, against about 0.99 and 40 without)"""
     demonstrations: Demonstrations = field(default_factory=Demonstrations)
     warm_start: WarmStart = field(default_factory=WarmStart)
     behaviour_cloning: BehaviourCloning = field(default_factory=BehaviourCloning)
