@@ -294,15 +294,16 @@ def record(args: Trajectories) -> Path:
     import sys
 
     from tandem3d_ms.methods import checkpoint_path
+    from tandem3d_ms.seeds import check_training_seeds
     from tandem3d_ms.trajectories import record_trajectories, save_trajectories
 
     held_out_seed = args.seed + args.episodes if args.held_out_seed is None else args.held_out_seed
-    for name, first, count in (("seed", args.seed, args.episodes), ("held-out-seed", held_out_seed,
-                                                                       args.held_out_episodes)):
-        if not (2**31 <= first and first + count <= 2**32):
-            print(f"tandem3d trajectories: --{name}={first} with {count} episodes; expected training seeds in "
-                  "[2^31, 2^32) (evaluation plays the seeds below 2^31)", file=sys.stderr)
-            raise SystemExit(2)
+    try:
+        check_training_seeds("seed", args.seed, args.episodes)
+        check_training_seeds("held-out-seed", held_out_seed, args.held_out_episodes)
+    except ValueError as error:
+        print(f"tandem3d trajectories: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
     checkpoint = args.checkpoint or checkpoint_path("tandem3d", args.noise if args.noise != "none" else "low")
     workers = args.num_envs or os.cpu_count() or 1
     extra = _noise_overrides(args)

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from tandem3d_ms.checkpoint import load_checkpoint, save_checkpoint
+from tandem3d_ms.explorers import last_is_novel
 from tandem3d_ms.models import COUNTER_FEATURES, Discriminator, explorer_counters, explorer_points
 from tandem3d_ms.recognition import readings_batch
 
@@ -182,12 +183,6 @@ def end_step(discriminator: Discriminator, demo: dict, threshold: float, max_poi
     if len(above) == 0:
         return None, False
     return int(demo["reading_steps"][above[0]]), bool(prediction[above[0]] == demo["label"])
-
-
-def last_is_novel(readings: np.ndarray, radius: float) -> bool:
-    """Whether the last of `readings` (R >= 1, position first) lies at least `radius` from every earlier one."""
-    positions = np.asarray(readings, dtype=np.float64)[:, :3]
-    return len(positions) == 1 or bool(np.linalg.norm(positions[:-1] - positions[-1], axis=1).min() >= radius)
 
 
 def novel_readings(readings: np.ndarray, radius: float) -> np.ndarray:

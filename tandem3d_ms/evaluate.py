@@ -7,14 +7,13 @@ workers.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state
 from tandem3d_ms.models import NUM_OBJECTS, Discriminator, Explorer
-from tandem3d_ms.objects import YCB10
+from tandem3d_ms.objects import YCB10, atomic_write_bytes
 
 
 def load_agent(checkpoint: str | Path, all_in_one: bool = False) -> tuple[Explorer, Discriminator | None, dict]:
@@ -89,12 +88,6 @@ def print_summary(summary: dict) -> None:
 
 def write_json(summary: dict, path: str | Path) -> Path:
     """Atomically: a reader never sees a half-written file."""
-    import tempfile
-
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(summary, indent=2))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, json.dumps(summary, indent=2).encode())
     return path

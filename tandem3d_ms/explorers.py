@@ -451,16 +451,19 @@ EXPLORERS["contour"] = ContourExplorer
 START_HEIGHT = float(START_QPOS[2])
 
 
+def last_is_novel(readings: np.ndarray, radius: float) -> bool:
+    """Whether the last of `readings` (R >= 1, position first) lies at least `radius` from every earlier one."""
+    positions = np.asarray(readings, dtype=np.float64)[:, :3]
+    return len(positions) == 1 or bool(np.linalg.norm(positions[:-1] - positions[-1], axis=1).min() >= radius)
+
+
 def newest_point_step(obs: dict, radius: float) -> int:
     """The step of the newest reading that lies at least `radius` from every reading before it (a new point
     of the surface, not a press on a spot already read); the first reading always is one."""
     count = int(obs["num_readings"])
-    positions = np.asarray(obs["readings"], dtype=float)[:count, :3]
-    steps = np.asarray(obs["reading_steps"])
-    for i in range(count - 1, 0, -1):
-        if np.linalg.norm(positions[:i] - positions[i], axis=1).min() >= radius:
-            return int(steps[i])
-    return int(steps[0])
+    readings = np.asarray(obs["readings"])[:count]
+    newest = next(i for i in range(count - 1, -1, -1) if last_is_novel(readings[:i + 1], radius))
+    return int(np.asarray(obs["reading_steps"])[newest])
 
 
 NEW_POINT_RADIUS = 0.01  # a reading this far from every earlier one is a new point of the surface

@@ -357,10 +357,10 @@ def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000
 
     num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
     results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal)
-    summary = summarise(results, **({"object_names": tuple(dict(run_spec.env_kwargs)["object_ids"])}
-                                    if "object_ids" in dict(run_spec.env_kwargs) else {}))
-    summary["wall_s"] = round(wall, 1)
     env_kwargs = dict(run_spec.env_kwargs)
+    summary = summarise(results, **({"object_names": tuple(env_kwargs["object_ids"])} if "object_ids" in env_kwargs
+                                    else {}))
+    summary["wall_s"] = round(wall, 1)
     noise_kwargs = {k: float(env_kwargs[k]) for k in ("contact_prob", "localization_mean") if k in env_kwargs}
     summary.update(method=run_spec.method, checkpoint=None if path is None else _shown(path),
                    noise=env_kwargs["noise"], seed=seed, num_envs=num_envs, threshold=run_spec.threshold,

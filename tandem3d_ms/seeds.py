@@ -38,3 +38,11 @@ def check_eval_seeds(seed, episodes: int) -> None:
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed + max(episodes, 1) > EVAL_SEEDS.stop:
         raise ValueError(f"--seed={seed!r} with --episodes={episodes}; expected evaluation seeds in [0, 2^31): "
                          "seeds from 2^31 on are training's")
+
+
+def check_training_seeds(name: str, first, count: int) -> None:
+    """Refuse seeds `first` .. `first + count - 1` outside [2^31, 2^32) (the evaluation half); `name` is the flag."""
+    if isinstance(first, bool) or not isinstance(first, int) or first < TRAIN_SEEDS.start \
+            or first + count > TRAIN_SEEDS.stop:
+        raise ValueError(f"--{name}={first!r} with {count} episodes; expected training seeds in [2^31, 2^32) "
+                         "(evaluation plays the seeds below 2^31)")

@@ -6,6 +6,9 @@ progress to state.pt every checkpoint interval, and picks up from there when the
 """
 from __future__ import annotations
 
+import json
+import os
+
 import numpy as np
 import torch
 from torch import nn
@@ -13,9 +16,13 @@ from torch import nn
 from tandem3d_ms.checkpoint import save_checkpoint
 from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch)
+from tandem3d_ms.explorers import ContourExplorer
 from tandem3d_ms.models import trim
 from tandem3d_ms.recognition import explorer_batch, make_recognition_envs, readings_batch
 from tandem3d_ms.seeds import training_seeds
+from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
+                                      save_trajectories, stopping_summary)
+from tandem3d_ms.train.recipes import to_dict
 from tandem3d_ms.train.state import PhaseClock, TrainState, discriminator_step
 
 
@@ -95,8 +102,6 @@ class DiscriminatorBatches:
 
 def compute_threads(state: TrainState, alone: bool) -> None:
     """Torch threads of the main process: every core while no worker runs (`alone`), else the recipe's."""
-    import os
-
     torch.set_num_threads((os.cpu_count() or 1) if alone else state.recipe.threads)
 
 
@@ -140,10 +145,6 @@ def export(state: TrainState, path, **keys):
     recipe = state.recipe
     extra = dict(recovery_after=recipe.recovery_after, recovery_unstick=recipe.recovery_unstick,
                  recovery_new_point=recipe.recovery_new_point) if recipe.recovery_after else {}
-    import json
-
-    from tandem3d_ms.train.recipes import to_dict
-
     return save_checkpoint(path, dict(
         {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in state.networks().items()}, greedy=True, **extra,
         recipe=recipe.name, recipe_settings=json.dumps(to_dict(recipe)), phases=list(state.phases),
@@ -293,8 +294,6 @@ def dagger(state: TrainState) -> None:
     cfg, recipe = state.recipe.dagger, state.recipe
     if cfg.rounds == 0 or state.done("dagger"):
         return
-    from tandem3d_ms.explorers import ContourExplorer
-
     clock = PhaseClock(state, "dagger")
     compute_threads(state, alone=False)
     ensure_returns(state)
@@ -365,9 +364,6 @@ def trajectories(state: TrainState) -> None:
     """The explorer's own episodes as evaluation moves it (greedy, the recovery), nothing ending them; the
     discriminator is fine-tuned on every prefix of their clouds, scored as the stopper of held-out ones, and
     its weights finally moved back towards its start by `interpolation` (WiSE-FT)."""
-    from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
-                                          save_trajectories, stopping_summary)
-
     cfg, recipe, path = state.recipe.trajectories, state.recipe, state.out / "trajectories.pt"
     if cfg.episodes == 0:
         return

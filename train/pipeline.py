@@ -25,7 +25,8 @@ from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.train import phases as P
 from tandem3d_ms.train.ppo import ppo
 from tandem3d_ms.train.recipes import PRESETS, Recipe, check, preset, to_dict
-from tandem3d_ms.train.state import TrainState, _write_atomically
+from tandem3d_ms.objects import atomic_write_bytes
+from tandem3d_ms.train.state import TrainState
 
 RUN_FILES = ("state.pt", "recipe.json", "demonstrations.pt", "trajectories.pt", "trajectory_explorer.pt",
              "imitation.pt", "validate.pt", "best.pt", "export.pt", "progress.csv", "tensorboard")
@@ -66,33 +67,44 @@ def check_run_folder(out: Path, recipe: Recipe, resume: bool, overwrite: bool) -
                                  f"{now.get(key)!r}; expected the same recipe (only {sorted(RESUMABLE)} may change)")
 
 
+def check_run(recipe: Recipe, out: Path, resume: bool = False, overwrite: bool = False, device: str = "cpu",
+              init: Optional[Path] = None) -> Optional[dict]:
+    """Refuse, before any work, settings that cannot run: the recipe, the device, the run folder and the
+    `init` checkpoint (returned loaded, or None)."""
+    check(recipe)
+    if device != "cpu" and not torch.cuda.is_available():
+        raise ValueError(f"--device={device!r}, but torch finds no GPU; expected 'cpu'")
+    check_run_folder(Path(out), recipe, resume, overwrite)
+    return None if init is None else load_checkpoint(init, require=("explorer", "discriminator"))
+
+
 def run(recipe: Recipe, out: Path, resume: bool = False, overwrite: bool = False, device: str = "cpu",
         object_dir: Optional[str] = None, tensorboard: bool = True, init: Optional[Path] = None) -> Path:
     """Run (or resume) every phase of `recipe` in `out`; returns the path of export.pt.  With `init`, a new
     run starts from that checkpoint's networks (e.g. a shipped one, to train it on with PPO alone)."""
+    init_data = check_run(recipe, out, resume, overwrite, device, init)
+    return run_checked(recipe, out, resume, overwrite, device, object_dir, tensorboard, init, init_data)
+
+
+def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device: str, object_dir: Optional[str],
+                tensorboard: bool, init: Optional[Path], init_data: Optional[dict]) -> Path:
+    """`run` after `check_run` passed (`init_data`: what it returned)."""
     out = Path(out)
-    check(recipe)
-    if init is not None:
-        load_checkpoint(init, require=("explorer", "discriminator"))  # refused before any work
-    if device != "cpu" and not torch.cuda.is_available():
-        raise ValueError(f"--device={device!r}, but torch finds no GPU; expected 'cpu'")
-    check_run_folder(out, recipe, resume, overwrite)
     if overwrite:
         for name in RUN_FILES:
             target = out / name
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     if not resume:
-        _write_atomically(out / "recipe.json", json.dumps(to_dict(recipe), indent=1) + "\n")
+        atomic_write_bytes(out / "recipe.json", (json.dumps(to_dict(recipe), indent=1) + "\n").encode())
     torch.set_num_threads(recipe.threads)
     state = TrainState(recipe, out, device, object_dir, tensorboard)
     if (out / "state.pt").is_file():
         state.load()
         print(f"resumed {out} in phase {state.phase or 'none'} ({state.progress}), step {state.global_step}")
-    elif init is not None:  # a new run from another run's (or a shipped) networks
-        data = load_checkpoint(init, require=("explorer", "discriminator"))
-        load_state(state.explorer, data["explorer"], "explorer", init)
-        load_state(state.discriminator, data["discriminator"], "discriminator", init)
+    elif init_data is not None:  # a new run from another run's (or a shipped) networks
+        load_state(state.explorer, init_data["explorer"], "explorer", init)
+        load_state(state.discriminator, init_data["discriminator"], "discriminator", init)
         state.save("init", done=True)
     for phase in (P.demonstrations, P.warm_start, P.behaviour_cloning, P.dagger, P.trajectories):
         phase(state)
@@ -153,18 +165,14 @@ def parse(argv: list[str]) -> Train:
 
 def main(argv: list[str] | None = None) -> Path:
     args = parse(sys.argv[1:] if argv is None else argv)
-    recipe = dataclasses.replace(args.settings, name=args.recipe) if args.settings.name != args.recipe else args.settings
+    recipe = dataclasses.replace(args.settings, name=args.recipe)
     try:
-        check(recipe)
-        check_run_folder(Path(args.out), recipe, args.resume, args.overwrite)
-        if args.init is not None:
-            load_checkpoint(args.init, require=("explorer", "discriminator"))
+        init_data = check_run(recipe, args.out, args.resume, args.overwrite, args.device, args.init)
     except ValueError as error:
         print(f"tandem3d train: {error}", file=sys.stderr)
         raise SystemExit(2) from None
-    return run(recipe, args.out, args.resume, args.overwrite, args.device, args.object_dir, args.tensorboard,
-               args.init)
-
+    return run_checked(recipe, args.out, args.resume, args.overwrite, args.device, args.object_dir,
+                       args.tensorboard, args.init, init_data)
 
 if __name__ == "__main__":  # worker processes and CoACD start processes: keep the entry point guarded
     main()

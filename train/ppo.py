@@ -22,6 +22,7 @@ import time
 import numpy as np
 import torch
 
+from tandem3d_ms.methods import method_spec, run_episodes
 from tandem3d_ms.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, env_kwargs, episode_stats, explorer_inputs,
                                       export, recognition_envs, send_discriminator, set_lr)
@@ -79,8 +80,6 @@ def policy(explorer, points, mask, detach_critic: bool, mask_rotations: bool):
 def validate(state: TrainState) -> dict:
     """The explorer as evaluation runs it (greedy, the recovery, 2,000-step episodes, the recipe's noise preset
     alone) on validation seeds: success rate, mean #actions and the selection score."""
-    from tandem3d_ms.methods import method_spec, run_episodes
-
     cfg = state.recipe.ppo
     path = export(state, state.out / "validate.pt")
     spec, _ = method_spec("tandem3d", state.recipe.noise, checkpoint=path, max_episode_steps=cfg.validation_steps,

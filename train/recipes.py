@@ -21,6 +21,9 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
+from tandem3d_ms.noise import check_noise_levels
+from tandem3d_ms.seeds import check_run_seed
+
 
 @dataclass
 class Demonstrations:
@@ -223,8 +226,6 @@ def to_dict(recipe: Recipe) -> dict:
 
 def check(recipe: Recipe) -> Recipe:
     """Refuse settings that cannot work, one line naming the value, before any work starts."""
-    from tandem3d_ms.seeds import check_run_seed
-
     check_run_seed(recipe.seed)
 
     def positive(name, value, zero_ok=False):
@@ -246,8 +247,6 @@ def check(recipe: Recipe) -> Recipe:
                          "; expected at most 1")
     if not 0.0 < recipe.threshold <= 1.0:
         raise ValueError(f"--threshold={recipe.threshold!r}; expected a confidence in (0, 1]")
-    from tandem3d_ms.noise import check_noise_levels
-
     check_noise_levels(recipe.noise_levels)
     if recipe.jitter < 0:
         raise ValueError(f"--jitter={recipe.jitter!r}; expected metres >= 0")

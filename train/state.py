@@ -20,8 +20,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,6 +29,7 @@ from torch import nn
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.models import Discriminator, Explorer, trim
+from tandem3d_ms.objects import atomic_write_bytes
 from tandem3d_ms.train.recipes import Recipe, to_dict
 
 PROGRESS_FIELDS = ["phase", "iteration", "global_step", "wall_time", "steps_per_s", "episodes", "success_rate",
@@ -109,15 +108,6 @@ def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[
     loss.backward()
     optimizer.step()
     return float(loss.detach()), float((logits.argmax(-1) == labels).float().mean())
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 class TrainState:
@@ -212,7 +202,7 @@ class TrainState:
         writer.writerow(PROGRESS_FIELDS)
         for row in self.history:
             writer.writerow([row.get(k, "") for k in PROGRESS_FIELDS])
-        _write_atomically(self.out / "progress.csv", text.getvalue())
+        atomic_write_bytes(self.out / "progress.csv", text.getvalue().encode())
 
     def load(self) -> None:
         path = self.out / "state.pt"
