@@ -134,6 +134,11 @@ def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
     assert not (killed / "export.pt").exists()
+    from tandem3d_ms.train.pipeline import begun_phases
+    begun = begun_phases(killed)
+    assert {"demonstrations", "dagger"} <= begun and not begun & {"trajectories", "ppo"}
+    changed = _train(*sizes, "--dagger.rounds", "5", "--out", killed, "--resume", check_rc=False, timeout=120)
+    assert changed.returncode == 2 and "dagger.rounds=4" in changed.stderr  # a begun phase keeps its settings
     _train(*sizes, "--out", killed, "--resume", timeout=900)
     a = torch.load(whole / "export.pt", weights_only=True)
     b = torch.load(killed / "export.pt", weights_only=True)
@@ -164,6 +169,7 @@ def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
     for args, says in [(["--recipe", "nope"], "--recipe='nope'"), (["--seed", "64"], "seed=64"),
                        (["--ppo.total-timesteps", "-5"], "--ppo.total-timesteps=-5"),
                        (["--dagger.beta", "1.5"], "--dagger.beta=1.5"),
+                       (["--ppo.temperature", "0"], "--ppo.temperature=0.0"),
                        (["--synthetic-fraction", "0.8", "--demo-fraction", "0.5"], "at most 1"),
                        (["--init", str(tmp_path / "missing.pt")], "does not exist")]:
         result = _train("--recipe", "smoke", "--out", tmp_path / "run", *args, check_rc=False, timeout=120)
@@ -185,6 +191,8 @@ def test_a_resumed_run_must_have_its_recipe(tmp_path):
 
     longer = dataclasses.replace(recipe, ppo=dataclasses.replace(recipe.ppo, total_timesteps=10_000))
     check_run_folder(tmp_path, longer, resume=True, overwrite=False)  # training on for longer is fine
+    more_rounds = dataclasses.replace(recipe, dagger=dataclasses.replace(recipe.dagger, rounds=7))
+    check_run_folder(tmp_path, more_rounds, resume=True, overwrite=False)  # no phase begun: all may change
     other = dataclasses.replace(recipe, noise="high")
     with pytest.raises(RunFolderError, match="noise='low'"):
         check_run_folder(tmp_path, other, resume=True, overwrite=False)
@@ -198,6 +206,23 @@ def test_presets_pass_their_own_checks(name):
 
 
 # ---------------------------------------------------------------------- PPO's pieces
+def test_a_softened_start_policy_keeps_its_greedy_moves_and_samples_more_widely():
+    from tandem3d_ms.models import Explorer
+    from tandem3d_ms.train.ppo import policy, soften
+
+    torch.manual_seed(0)
+    explorer = Explorer(num_actions=12, recency=True)
+    with torch.no_grad():
+        explorer.actor[-1].weight.mul_(300.0)  # near-certain, as behaviour cloning leaves it
+    points, mask = torch.randn(8, 17, explorer.channels), torch.ones(8, 17, dtype=torch.bool)
+    before = policy(explorer, points, mask, True, False)[0]
+    soften(explorer, 3.0)
+    after = policy(explorer, points, mask, True, False)[0]
+    entropy = lambda logits: torch.distributions.Categorical(logits=logits).entropy()  # noqa: E731
+    assert torch.equal(before.argmax(-1), after.argmax(-1))
+    assert (entropy(after) > entropy(before)).all()
+
+
 def test_the_critic_can_be_kept_from_moving_the_policy():
     from tandem3d_ms.models import Explorer
     from tandem3d_ms.train.ppo import policy

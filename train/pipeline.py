@@ -30,7 +30,9 @@ from tandem3d_ms.train.state import TrainState
 
 RUN_FILES = ("state.pt", "recipe.json", "demonstrations.pt", "trajectories.pt", "trajectory_explorer.pt",
              "imitation.pt", "validate.pt", "best.pt", "export.pt", "progress.csv", "tensorboard")
-RESUMABLE = {"ppo.total_timesteps"}  # what a resumed run may change: train on for longer
+RESUMABLE = {"ppo.total_timesteps"}  # what a resumed run may always change: train on for longer
+PHASE_GROUPS = ("demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo")
+"""recipe groups named as their phases: a resumed run may change the settings of a phase it has not begun"""
 
 
 class RunFolderError(ValueError):
@@ -60,11 +62,26 @@ def check_run_folder(out: Path, recipe: Recipe, resume: bool, overwrite: bool) -
     if resume:
         saved = _flat(json.loads((out / "recipe.json").read_text()))
         now = _flat(to_dict(recipe))
-        changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k) and k not in RESUMABLE)
+        begun = begun_phases(out)
+        free = RESUMABLE | {k for k in saved.keys() | now.keys()
+                            if k.split(".")[0] in PHASE_GROUPS and k.split(".")[0] not in begun}
+        changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k) and k not in free)
         if changed:
             key = changed[0]
             raise RunFolderError(f"--resume: the run in {out} was started with {key}={saved.get(key)!r}, not "
-                                 f"{now.get(key)!r}; expected the same recipe (only {sorted(RESUMABLE)} may change)")
+                                 f"{now.get(key)!r}; expected the same recipe (only {sorted(RESUMABLE)} and the "
+                                 f"settings of phases not begun yet may change; begun: {sorted(begun) or 'none'})")
+
+
+def begun_phases(out: Path) -> set:
+    """The phases a run folder's state.pt has finished or is inside (none without a state.pt)."""
+    if not (out / "state.pt").is_file():
+        return set()
+    data = load_checkpoint(out / "state.pt", require=("phases", "phase", "progress"))
+    begun = {p["name"] for p in json.loads(data["phases"])}
+    if not json.loads(data["progress"]).get("done"):
+        begun.add(str(data["phase"]))
+    return begun
 
 
 def check_run(recipe: Recipe, out: Path, resume: bool = False, overwrite: bool = False, device: str = "cpu",
@@ -95,8 +112,7 @@ def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device
             target = out / name
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        atomic_write_bytes(out / "recipe.json", (json.dumps(to_dict(recipe), indent=1) + "\n").encode())
+    atomic_write_bytes(out / "recipe.json", (json.dumps(to_dict(recipe), indent=1) + "\n").encode())
     torch.set_num_threads(recipe.threads)
     state = TrainState(recipe, out, device, object_dir, tensorboard)
     if (out / "state.pt").is_file():

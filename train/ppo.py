@@ -77,6 +77,15 @@ def policy(explorer, points, mask, detach_critic: bool, mask_rotations: bool):
     return logits, value
 
 
+def soften(explorer, temperature: float) -> None:
+    """Divide the actor's logits by `temperature`: the same greedy moves, a softer policy to sample (above
+    1, rollouts from a near-certain imitation policy stray often enough for PPO to weigh other moves)."""
+    if temperature != 1.0:
+        with torch.no_grad():
+            explorer.actor[-1].weight.div_(temperature)
+            explorer.actor[-1].bias.div_(temperature)
+
+
 def validate(state: TrainState) -> dict:
     """The explorer as evaluation runs it (greedy, the recovery, 2,000-step episodes, the recipe's noise preset
     alone) on validation seeds: success rate, mean #actions and the selection score."""
@@ -104,6 +113,7 @@ def ppo(state: TrainState) -> None:
     minibatch = batch_size // cfg.num_minibatches
     iterations = cfg.total_timesteps // batch_size
     if "start_policy" not in state.extra:
+        soften(explorer, cfg.temperature)
         state.extra["start_policy"] = {k: v.detach().clone().cpu() for k, v in explorer.state_dict().items()}
     start_policy = copy.deepcopy(explorer).eval()
     start_policy.load_state_dict(state.extra["start_policy"])

@@ -117,6 +117,9 @@ class PPO:
     """the critic's gradients stop at the shared encoder, so value learning does not move the policy"""
     max_episode_steps: int = 200
     """training episodes are cut here (bootstrapped from the critic); validation runs the full 2,000"""
+    temperature: float = 1.0
+    """the start policy's logits are divided by this (its greedy moves unchanged): above 1 the sampled
+    rollouts stray from an imitation policy's near-certain moves often enough for PPO to weigh them"""
     disc_updates: int = 4
     """discriminator steps per iteration, on the explorer's labelled clouds"""
     disc_learning_rate: float = 3e-5
@@ -191,7 +194,7 @@ def _paper_recipe(noise: str) -> Recipe:
         demonstrations=Demonstrations(episodes=2000, steps=150),
         warm_start=WarmStart(steps=3000),
         behaviour_cloning=BehaviourCloning(steps=3000),
-        dagger=Dagger(rounds=10, steps=256),
+        dagger=Dagger(rounds=16, steps=1024, bc_steps=400),
         trajectories=Trajectories(episodes=2500, steps=100, val_episodes=300, disc_steps=4000),
         ppo=PPO(total_timesteps=250_000),
     )
@@ -285,6 +288,8 @@ def check(recipe: Recipe) -> Recipe:
     if p.total_timesteps and p.total_timesteps < recipe.num_envs * p.num_steps:
         raise ValueError(f"--ppo.total-timesteps={p.total_timesteps}; expected 0 or at least one iteration "
                          f"(--num-envs x --ppo.num-steps = {recipe.num_envs * p.num_steps})")
+    if not p.temperature > 0:
+        raise ValueError(f"--ppo.temperature={p.temperature!r}; expected a positive number")
     if p.target_kl is not None and p.target_kl <= 0:
         raise ValueError(f"--ppo.target-kl={p.target_kl!r}; expected a positive KL or None")
     if (recipe.num_envs * p.num_steps) % p.num_minibatches:
