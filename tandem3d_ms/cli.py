@@ -332,7 +332,8 @@ class Table:
     """methods to evaluate (names of ``tandem3d_ms.methods.METHODS``)"""
     noises: tuple[Literal["low", "high"], ...] = ("low", "high")
     seed: int = 0
-    out: Path = Path("docs/results")
+    out: Path = Path("results")
+    """where cells, table and plots go (the committed ones are in docs/results: pass --out docs/results to add to them)"""
     num_envs: Optional[int] = None
     """worker processes (default: one per core)"""
     checkpoint_dir: Optional[Path] = None
@@ -348,7 +349,8 @@ class NoiseSweep:
 
     episodes: int = 200
     seed: int = 0
-    out: Path = Path("docs/results")
+    out: Path = Path("results")
+    """where cells, table and plots go (the committed ones are in docs/results: pass --out docs/results to add to them)"""
     contact: tuple[float, ...] = CONTACT_SWEEP
     """contact noise levels (probability per step; localisation noise stays at the low preset's)"""
     localization: tuple[float, ...] = LOCALIZATION_SWEEP
@@ -405,9 +407,16 @@ def main() -> None:
         except ValueError as error:
             print(f"tandem3d: {error}", file=sys.stderr)
             raise SystemExit(2) from None
+    from tandem3d_ms.checkpoint import CheckpointError
+    from tandem3d_ms.methods import JournalError
+
     for _, (cls, run) in commands.items():
         if type(args) is cls:
-            run(args)
+            try:
+                run(args)
+            except (CheckpointError, JournalError) as error:  # a bad file: one line, not a traceback
+                print(f"tandem3d: {error}", file=sys.stderr)
+                raise SystemExit(2) from None
             return
 
 

@@ -28,9 +28,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tandem3d_ms.assets import ASSET_DIR
 from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch
 
-CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
+CHECKPOINT_DIR = ASSET_DIR / "checkpoints"  # inside the installed package (package data), editable or not
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ METHODS = {m.name: m for m in [
 def _shown(path: Path) -> str:
     """A checkpoint's path as results record it: relative to the project for a shipped one (no machine paths)."""
     try:
-        return str(Path(path).resolve().relative_to(CHECKPOINT_DIR.parent.parent))
+        return "assets/checkpoints/" + str(Path(path).resolve().relative_to(CHECKPOINT_DIR))
     except ValueError:
         return str(path)
 
@@ -236,19 +237,36 @@ def spec_key(spec: EpisodeSpec) -> str:
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 
 
+class JournalError(ValueError):
+    pass
+
+
 def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float, bool]:
     """The finished episodes of `journal` run with `key` (by seed), the wall time their runs took, and
-    whether its last line was cut short (by a crash; ignored, like lines run with another key)."""
+    whether its last line was cut short (lines run with another key are kept, not used).  A line cut short
+    by a crash is skipped with a warning (its episode runs again); a line that parses but is not a journal
+    entry is refused: the file is not what it should be."""
+    import sys
+
     done, walls, text = {}, {}, journal.read_text() if journal.is_file() else ""
-    if text:
-        for line in text.splitlines():
-            try:
-                entry = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if entry.get("key") == key:
-                done[entry["episode"]["seed"]] = entry["episode"]
-                walls[entry["run"]] = max(walls.get(entry["run"], 0.0), entry["elapsed_s"])
+    lines = text.splitlines()
+    for number, line in enumerate(lines, 1):
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError:
+            where = "its last line" if number == len(lines) else f"line {number}"
+            print(f"journal {journal}: {where} was cut short (a crash while writing it); its episode runs again",
+                  file=sys.stderr)
+            continue
+        missing = [k for k in ("key", "run", "elapsed_s", "episode") if not isinstance(entry, dict) or k not in entry]
+        if not missing and "seed" not in entry["episode"]:
+            missing = ["episode.seed"]
+        if missing:
+            raise JournalError(f"journal {journal} line {number} lacks {missing}; expected lines written by "
+                               "tandem3d (key, run, elapsed_s, episode): move the file away or fix that line")
+        if entry["key"] == key:
+            done[entry["episode"]["seed"]] = entry["episode"]
+            walls[entry["run"]] = max(walls.get(entry["run"], 0.0), entry["elapsed_s"])
     return done, sum(walls.values()), bool(text) and not text.endswith("\n")
 
 

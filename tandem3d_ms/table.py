@@ -2,7 +2,8 @@
 (Fig. 4: TANDEM3D and Edge-follower, trained under low noise, tested under more).
 
 Both are resumable: every cell (method, noise condition) is written to its own JSON as soon as it is done
-and kept by later runs asked for the same episodes and seed, and a cell's episodes are journalled as they
+and kept whole by later runs asked for as many episodes or fewer with the same seed and spec (a cell run
+with another spec is moved aside, never deleted), and a cell's episodes are journalled as they
 finish (<cell>.episodes.jsonl), so an interrupted run (kill -9 included) loses at most the episodes that
 were running, and a run with more episodes extends a finished cell instead of starting again.
 """
@@ -25,17 +26,39 @@ def _write_atomically(path: Path, text: str) -> Path:
 
 
 def cached_cell(path: Path, episodes: int, seed: int, key: str) -> dict | None:
-    """The cell saved at `path` if it ran these episodes from this seed with the spec whose key is `key`
-    (``methods.spec_key``: method, checkpoint content, noise, ...), else None: a retrained checkpoint or
-    another setting makes the saved cell stale."""
+    """The cell saved at `path` if it ran at least these episodes from this seed with the spec whose key is
+    `key` (``methods.spec_key``: method, checkpoint content, noise, ...), else None.  A cell holding more
+    episodes than asked is kept whole (its row says how many it holds)."""
     if not path.is_file():
         return None
     try:
         cell = json.loads(path.read_text())
     except json.JSONDecodeError:
         return None
-    same = cell.get("episodes") == episodes and cell.get("seed") == seed and cell.get("spec_key") == key
+    same = cell.get("episodes", 0) >= episodes and cell.get("seed") == seed and cell.get("spec_key") == key
     return cell if same else None
+
+
+def keep_replaced(path: Path, new: dict) -> Path | None:
+    """Move a saved cell that `new` is about to replace to <cell>.<its spec key>-<seed>-<episodes>.json,
+    so that no finished cell is ever lost; None when there is none, or `new` extends it (same spec and seed:
+    its episodes are among the new cell's)."""
+    if not path.is_file():
+        return None
+    try:
+        cell = json.loads(path.read_text())
+        tag = f"{cell.get('spec_key', 'unknown')}-{cell.get('seed')}-{cell.get('episodes')}"
+    except json.JSONDecodeError:
+        cell, tag = {}, "unreadable"
+    if (cell.get("spec_key"), cell.get("seed")) == (new["spec_key"], new["seed"]) and \
+            cell.get("episodes", 0) <= new["episodes"]:
+        return None
+    kept = path.with_name(f"{path.stem}.{tag}.json")
+    if kept.exists():  # the same cell kept before: nothing new to keep
+        path.unlink()
+        return kept
+    path.rename(kept)
+    return kept
 
 
 def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, num_envs: int | None = None,
@@ -45,12 +68,16 @@ def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, num_
     run_spec, checkpoint = method_spec(method, noise, **spec_kwargs)
     cell = cached_cell(path, episodes, seed, spec_key(run_spec))
     if cell is not None:
-        print(f"{method:14s} {noise:5s} kept ({path})")
+        more = f", {cell['episodes']} episodes, more than the {episodes} asked" if cell["episodes"] > episodes else ""
+        print(f"{method:14s} {noise:5s} kept ({path}{more})")
         return cell
     # Every finished episode of the cell, kept: an interrupted cell continues from it, a longer one (same
     # seed) extends it, and it records each episode's seed, object, prediction, #actions and #points.
     journal = path.with_suffix(".episodes.jsonl")
     summary = evaluate_spec(run_spec, checkpoint, episodes, seed, num_envs, journal=journal)
+    kept = keep_replaced(path, summary)
+    if kept is not None:
+        print(f"{method:14s} {noise:5s} the cell it replaces is kept as {kept}")
     _write_atomically(path, json.dumps(summary, indent=2))
     print(f"{method:14s} {noise:5s} success {summary['success_rate']:.3f}, #actions {summary['actions_mean']:.1f}, "
           f"#points {summary['points_mean']:.2f} ({episodes} episodes, {summary['wall_s']:.0f} s)")
@@ -78,7 +105,7 @@ def table_markdown(rows: list[dict]) -> str:
 
 
 def make_table(methods: list[str], noises: list[str], episodes: int, seed: int = 0,
-               out: str | Path = "docs/results", **kwargs) -> dict:
+               out: str | Path = "results", **kwargs) -> dict:
     """Evaluate the (method, noise) cells asked for (cells in <out>/table1_cells, kept when done), then write
     <out>/table1.json and <out>/table1.md with every finished cell there, in Table I order, so that cells
     may be run with different budgets (each row says its episodes)."""
@@ -96,7 +123,7 @@ def make_table(methods: list[str], noises: list[str], episodes: int, seed: int =
     rows = []
     for method in METHODS:
         for noise in ("low", "high"):
-            path = cells / f"{method}_{noise}.json"
+            path = cells / f"{method}_{noise}.json"  # kept replaced cells (<cell>.<key>.json) are not rows
             if path.is_file():
                 cell = json.loads(path.read_text())
                 rows.append({**{k: cell[k] for k in ROW_KEYS}, "seed": cell.get("seed"), "wall_s": cell.get("wall_s", 0.0),
@@ -112,7 +139,7 @@ def make_table(methods: list[str], noises: list[str], episodes: int, seed: int =
 
 
 def noise_sweep(episodes: int, seed: int = 0, methods: tuple[str, ...] = ("tandem3d", "edge-follower"),
-                out: str | Path = "docs/results", contact=CONTACT_SWEEP, localization=LOCALIZATION_SWEEP,
+                out: str | Path = "results", contact=CONTACT_SWEEP, localization=LOCALIZATION_SWEEP,
                 **kwargs) -> dict:
     """The low-noise checkpoints of `methods` under more contact noise (localisation kept at low) and more
     localisation noise (contact kept at low): <out>/noise_sweep.json and <out>/noise_sweep.png."""

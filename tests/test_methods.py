@@ -81,6 +81,13 @@ def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tm
     assert "tandem3d       low   success" in printed and printed.count(" kept (") == 2
     assert "ppo-icp        low   kept (" in printed and "random-walk    low   kept (" in printed
     assert json.loads((tmp_path / "results" / "table1_cells" / "tandem3d_low.json").read_text())["recovery_after"] == 5
+    replaced = list((tmp_path / "results" / "table1_cells").glob("tandem3d_low.*-1-2.json"))
+    assert len(replaced) == 1 and json.loads(replaced[0].read_text())["recovery_after"] != 5  # moved aside, not lost
+    # Fewer episodes than a cell holds: the cell is kept whole, and its row says how many it holds.
+    make_table(["random-walk"], ["low"], episodes=1, seed=1, out=tmp_path / "results", **kwargs)
+    printed = capsys.readouterr().out
+    assert "kept (" in printed and "2 episodes, more than the 1 asked" in printed
+    assert "| random-walk | low | 2 |" in (tmp_path / "results" / "table1.md").read_text()
     export_weights(tmp_path / "ppo-icp_low.pt", tmp_path / "ppo-icp_low.pt", recovery_after=5)
     make_table(["ppo-icp"], ["low"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
     assert "ppo-icp        low   success" in capsys.readouterr().out
@@ -104,7 +111,7 @@ def test_a_missing_checkpoint_names_the_file(tmp_path):
 
 
 @requires_objects
-def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path):
+def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path, capsys):
     """Episodes run whole in worker processes; the same seeds give the same episodes with one worker or
     two, and other seeds give other episodes."""
     from tandem3d_ms.methods import EpisodeSpec, run_episodes
@@ -125,6 +132,7 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path):
     kept = json.loads(lines[0])["episode"]["seed"]  # episodes finish in any order
     journal.write_text(lines[0] + "\n" + lines[1][:40])
     resumed, wall = run_episodes(spec, 4, seed=5, num_workers=2, progress=False, journal=journal)
+    assert "its last line was cut short" in capsys.readouterr().err  # said, not skipped without a word
     assert resumed == one and wall > 0
     entries = [json.loads(line) for line in journal.read_text().splitlines()[2:]]
     assert sorted(e["episode"]["seed"] for e in entries) == sorted({5, 6, 7, 8} - {kept})  # not run again
@@ -132,6 +140,11 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path):
     other_spec = EpisodeSpec(**{**spec.__dict__, "threshold": 0.5})
     rerun, _ = run_episodes(other_spec, 1, seed=5, num_workers=1, progress=False, journal=journal)
     assert len(journal.read_text().splitlines()) == 6
+    # A line that parses but is no journal entry is refused, naming the line and what it lacks.
+    from tandem3d_ms.methods import JournalError
+    journal.write_text(journal.read_text() + json.dumps({"key": "x", "episode": {"seed": 9}}) + "\n")
+    with pytest.raises(JournalError, match=r"line 7 lacks \['run', 'elapsed_s'\]"):
+        run_episodes(spec, 4, seed=5, num_workers=1, progress=False, journal=journal)
 
 
 @requires_objects
