@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The main job, end to end: install, get the object meshes, then
+# The main job, end to end and offline: install, find the object meshes (the package's own YCB10 meshes,
+# or $TANDEM3D_OBJECT_DIR's), then
 #  - with shipped checkpoints (assets/checkpoints/tandem3d_{low,high}.pt): evaluate them under their noise,
 #    print the results table beside the paper's and write results/ (JSON, table, video, pictures);
 #    EPISODES (default 100) sets the evaluation size;
@@ -10,10 +11,6 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 PY="${PYTHON:-python3}"
 EPISODES="${EPISODES:-100}"
-if [ -z "${TANDEM3D_OBJECT_DIR:-}" ]; then
-  echo "== YCB objects: ManiSkill's download (set TANDEM3D_OBJECT_DIR to use a folder of meshes instead)"
-  "$PY" -m mani_skill.utils.download_asset ycb -y
-fi
 "$PY" -m tandem3d_ms.cli prepare-assets
 if [ ! -f assets/checkpoints/tandem3d_low.pt ] || [ ! -f assets/checkpoints/tandem3d_high.pt ]; then
   echo "== no shipped TANDEM3D checkpoints: scripted explorer demo"

@@ -3,11 +3,14 @@
 Every object is used in one canonical frame: metres, +z up, standing upright, origin at the centre of the
 bottom face of its axis-aligned bounding box (the object rests on z = 0).
 
-Two sources, looked up in this order:
+Three sources, looked up in this order:
 
 1. A folder given as ``object_dir=`` or by the ``TANDEM3D_OBJECT_DIR`` environment variable, laid out as
    ``<dir>/<object_id>/collision.obj`` (or ``textured.obj``), already in the canonical frame.
-2. ManiSkill's own YCB assets (``python -m mani_skill.utils.download_asset ycb``, under
+2. The package's own collision meshes of the YCB10 objects (``assets/objects/ycb10/<id>/collision.obj``,
+   CC BY 4.0, attribution in its README), the offline default; they are the visual meshes too
+   (untextured).  Used when every object asked for is among them.
+3. ManiSkill's own YCB assets (``python -m mani_skill.utils.download_asset ycb``, under
    ``$MS_ASSET_DIR/data/assets/mani_skill2_ycb``): ``info_pick_v0.json`` plus
    ``models/<id>/{collision.ply, textured.obj}``.  Those meshes are re-centred into the canonical frame
    with the bounding box of the json.
@@ -38,6 +41,7 @@ from tandem3d_ms.assets import ASSET_DIR
 OBJECT_DIR_ENV = "TANDEM3D_OBJECT_DIR"
 CACHE_DIR_ENV = "TANDEM3D_CACHE_DIR"
 DOWNLOAD_COMMAND = "python -m mani_skill.utils.download_asset ycb"
+PACKAGED_OBJECT_DIR = ASSET_DIR / "objects" / "ycb10"  # the YCB10 collision meshes, shipped
 
 # CoACD settings: a concavity threshold of 0.02 keeps the convex parts within about 1 mm of the
 # surface on the concave objects (mug handle, bowl, drill) at a few seconds to a minute per object.
@@ -175,6 +179,8 @@ def resolve_objects(object_ids: tuple[str, ...] | list[str] = YCB10, object_dir:
             raise FileNotFoundError(f"object_dir={str(root)!r} (or ${OBJECT_DIR_ENV}) is not a folder; expected "
                                     f"<dir>/<object_id>/collision.obj, or unset it to use `{DOWNLOAD_COMMAND}`")
         return [_from_folder(root, oid, i) for i, oid in enumerate(object_ids)]
+    if all((PACKAGED_OBJECT_DIR / oid / "collision.obj").is_file() for oid in object_ids):
+        return [_from_folder(PACKAGED_OBJECT_DIR, oid, i) for i, oid in enumerate(object_ids)]
     root = maniskill_ycb_dir()
     info_file = root / "info_pick_v0.json"
     if not info_file.is_file():

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Callable
 
 import gymnasium as gym
+import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 
@@ -16,10 +17,26 @@ def _env_thunk(env_id: str, kwargs: dict, wrap: Callable | None) -> Callable[[],
         import tandem3d_ms  # noqa: F401  (registers the env in the worker)
 
         torch.set_num_threads(1)  # one core per worker process
-        env = CPUGymWrapper(gym.make(env_id, **kwargs))
+        env = FreshSeeds(CPUGymWrapper(gym.make(env_id, **kwargs)))
         return wrap(env) if wrap is not None else env
 
     return make
+
+
+class FreshSeeds(gym.Wrapper):
+    """An unseeded first reset draws its seed from the operating system's entropy.  ManiSkill seeds every
+    env it makes with 2022, so unseeded workers would otherwise all play the same episodes, autoresets
+    included; a seeded reset (``reset(seed=s)``: worker i gets s + i) is passed on as it is."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._seeded = False
+
+    def reset(self, *, seed=None, options=None):
+        if seed is None and not self._seeded:
+            seed = int(np.random.SeedSequence().generate_state(1)[0] % 2**31)
+        self._seeded = self._seeded or seed is not None
+        return self.env.reset(seed=seed, options=options)
 
 
 class EpisodeSeeds(gym.Wrapper):

@@ -1,5 +1,5 @@
-"""Shared fixtures.  The object meshes come from $TANDEM3D_OBJECT_DIR (CI points it at the YCB folder)
-or from ManiSkill's downloaded YCB assets."""
+"""Shared fixtures.  The object meshes come from $TANDEM3D_OBJECT_DIR (CI points it at the YCB folder),
+else from the package's own YCB10 meshes."""
 from __future__ import annotations
 
 import os
@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 import tandem3d_ms  # noqa: F401  (registers the env)
-from tandem3d_ms.objects import OBJECT_DIR_ENV, YCB10, maniskill_ycb_dir
+from tandem3d_ms.objects import OBJECT_DIR_ENV, PACKAGED_OBJECT_DIR, YCB10, maniskill_ycb_dir
 
 
 def _objects_available() -> bool:
-    return bool(os.environ.get(OBJECT_DIR_ENV)) or (maniskill_ycb_dir() / "info_pick_v0.json").is_file()
+    return (bool(os.environ.get(OBJECT_DIR_ENV)) or (maniskill_ycb_dir() / "info_pick_v0.json").is_file()
+            or all((PACKAGED_OBJECT_DIR / oid / "collision.obj").is_file() for oid in YCB10))
 
 
 requires_objects = pytest.mark.skipif(not _objects_available(), reason=(

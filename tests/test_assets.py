@@ -10,13 +10,14 @@ import pytest
 import trimesh
 
 from conftest import make_env, touching_rollout
-from tandem3d_ms.objects import OBJECT_DIR_ENV, YCB10, decompose, load_object_set, resolve_objects
+from tandem3d_ms.objects import (OBJECT_DIR_ENV, PACKAGED_OBJECT_DIR, YCB10, decompose, load_object_set,
+                                 resolve_objects)
 from tandem3d_ms.viz import object_mesh_in_workspace
 
-# These tests build their fixtures from a folder of canonical meshes.
-FOLDER = Path(os.environ.get(OBJECT_DIR_ENV, "")) if os.environ.get(OBJECT_DIR_ENV) else None
-pytestmark = pytest.mark.skipif(FOLDER is None, reason=f"needs {OBJECT_DIR_ENV}: a folder of <id>/collision.obj")
+# These tests build their fixtures from a folder of canonical meshes ($TANDEM3D_OBJECT_DIR, else the packaged ones).
+FOLDER = Path(os.environ[OBJECT_DIR_ENV]) if os.environ.get(OBJECT_DIR_ENV) else PACKAGED_OBJECT_DIR
 OBJECTS = ["004_sugar_box", "025_mug"]
+MS_OBJECTS = [f"ms_{oid}" for oid in OBJECTS]  # ids the package does not ship: looked up in ManiSkill's folder
 SHIFT = np.array([0.013, -0.021, -0.034])  # ManiSkill's files are not in our canonical frame
 
 
@@ -33,22 +34,23 @@ def maniskill_layout(tmp_path_factory):
     for oid in OBJECTS:
         mesh = trimesh.load(_folder() / oid / "collision.obj", force="mesh", process=False)
         mesh.apply_translation(SHIFT)
-        folder = ycb / "models" / oid
+        folder = ycb / "models" / f"ms_{oid}"
         folder.mkdir(parents=True)
         mesh.export(folder / "textured.obj")
         hulls = [trimesh.convex.convex_hull(mesh)]  # one convex piece is enough for the layout
         trimesh.util.concatenate(hulls).export(folder / "collision.ply")
-        info[oid] = {"bbox": {"min": mesh.bounds[0].tolist(), "max": mesh.bounds[1].tolist()}, "scales": [1.0]}
+        info[f"ms_{oid}"] = {"bbox": {"min": mesh.bounds[0].tolist(), "max": mesh.bounds[1].tolist()}, "scales": [1.0]}
     (ycb / "info_pick_v0.json").write_text(json.dumps(info))
     return root
 
 
 def test_maniskill_layout_is_recentred_into_the_canonical_frame(maniskill_layout, monkeypatch):
-    monkeypatch.delenv(OBJECT_DIR_ENV)
+    monkeypatch.delenv(OBJECT_DIR_ENV, raising=False)
     monkeypatch.setenv("MS_ASSET_DIR", str(maniskill_layout))
-    assets = resolve_objects(OBJECTS)
+    assets = resolve_objects(MS_OBJECTS)
     for asset in assets:
-        canonical = trimesh.load(_folder() / asset.name / "collision.obj", force="mesh", process=False)
+        canonical = trimesh.load(_folder() / asset.name.removeprefix("ms_") / "collision.obj", force="mesh",
+                                 process=False)
         lo, hi = asset.surface.bounds
         np.testing.assert_allclose([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 0.0, atol=1e-9)
         # The same mesh, back where it was up to the canonical files' own rounding (under a millimetre; SHIFT is centimetres).
@@ -58,9 +60,9 @@ def test_maniskill_layout_is_recentred_into_the_canonical_frame(maniskill_layout
 
 
 def test_maniskill_layout_env_gives_readings_on_the_surface(maniskill_layout, monkeypatch):
-    monkeypatch.delenv(OBJECT_DIR_ENV)
+    monkeypatch.delenv(OBJECT_DIR_ENV, raising=False)
     monkeypatch.setenv("MS_ASSET_DIR", str(maniskill_layout))
-    env = make_env(object_ids=OBJECTS)
+    env = make_env(object_ids=MS_OBJECTS)
     base = env.unwrapped
     total = 0
     for seed in range(4):
@@ -73,6 +75,20 @@ def test_maniskill_layout_env_gives_readings_on_the_surface(maniskill_layout, mo
         total += n
     env.close()
     assert total > 10
+
+
+def test_the_packaged_meshes_are_the_offline_default(tmp_path, monkeypatch):
+    """No folder given, no ManiSkill download: YCB10 comes from the package; another id names the way out."""
+    monkeypatch.delenv(OBJECT_DIR_ENV, raising=False)
+    monkeypatch.setenv("MS_ASSET_DIR", str(tmp_path))  # nothing downloaded there
+    assets = resolve_objects(YCB10)
+    assert [a.name for a in assets] == list(YCB10)
+    for asset in assets:
+        assert Path(asset.mesh_file) == PACKAGED_OBJECT_DIR / asset.name / "collision.obj"
+        lo, hi = asset.surface.bounds  # the canonical frame (to a millimetre): on z = 0, centred in x and y
+        assert abs(lo[2]) < 1e-3 and np.allclose((lo[:2] + hi[:2]) / 2, 0.0, atol=1e-3) and 0.05 < hi[2] < 0.3
+    with pytest.raises(FileNotFoundError, match="no mesh for object '011_banana'.*download_asset ycb"):
+        resolve_objects(["011_banana"])
 
 
 def test_object_sets_are_defined_in_assets():

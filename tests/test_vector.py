@@ -26,3 +26,17 @@ def test_async_vector_env_steps_and_autoresets_on_the_same_step():
 def test_vector_env_rejects_a_bad_count():
     with pytest.raises(ValueError, match="num_envs"):
         make_vec_env(0)
+
+
+def test_unseeded_workers_play_different_episodes():
+    """ManiSkill seeds every env it makes alike; the vector env's workers must still differ, after an
+    autoreset too."""
+    envs = make_vec_env(2, object_ids=["025_mug", "024_bowl"], max_episode_steps=2)
+    envs.reset()
+    first = envs.get_attr("table_shift")
+    assert first[0] != first[1]
+    for _ in range(2):
+        envs.step(np.array([5, 5]))
+    again = envs.get_attr("table_shift")  # both autoreset at the second step
+    assert again[0] != again[1] and not set(again) & set(first)
+    envs.close()

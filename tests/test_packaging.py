@@ -1,0 +1,23 @@
+"""The package as a user installs it: a plain (non-editable) install finds its shipped checkpoints."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_a_non_editable_install_finds_the_shipped_checkpoints(tmp_path):
+    build = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                            "--target", str(tmp_path / "site"), str(ROOT)], capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr[-2000:]
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); import tandem3d_ms.methods as m; "
+             "p = m.checkpoint_path('tandem3d', 'low'); print(m.__file__); print(p); print(p.is_file()); "
+             "print(m._shown(p))")
+    result = subprocess.run([sys.executable, "-I", "-c", probe, str(tmp_path / "site")], capture_output=True, text=True,
+                            cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    module, path, exists, shown = result.stdout.split()
+    assert module.startswith(str(tmp_path / "site")) and path.startswith(str(tmp_path / "site"))
+    assert exists == "True" and shown == "assets/checkpoints/tandem3d_low.pt"
