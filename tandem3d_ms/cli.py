@@ -13,6 +13,7 @@ import numpy as np
 import tyro
 
 from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
+from tandem3d_ms.objects import atomic_path, atomic_write_bytes
 
 
 @dataclass
@@ -117,7 +118,7 @@ def demo(args: Demo) -> dict:
         videos = sorted(str(p) for p in (args.out / "videos").glob("*.mp4"))
         summary.update(video=videos[-1] if videos else None, png=str(png))
         print(f"video: {summary['video']}\nreadings: {png}")
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_bytes(args.out / "summary.json", json.dumps(summary, indent=2).encode())
     print(f"summary: {args.out / 'summary.json'}")
     return summary
 
@@ -217,7 +218,8 @@ def render(args: Render) -> list[Path]:
         frames.append(np.ascontiguousarray(env.render()))
         name = f"episode_{episode:03d}_{base.object_name}"
         video = args.out / f"{name}.mp4"
-        iio.imwrite(video, np.stack(frames), fps=10)
+        with atomic_path(video) as tmp:
+            iio.imwrite(tmp, np.stack(frames), fps=10)
         count = min(int(obs["num_readings"]), obs["readings"].shape[0])
         verdict = "correct" if info.get("success") else "wrong"
         png = save_readings_png(args.out / f"{name}.png", obs["readings"][:count], base.object_assets[base.object_id].surface,

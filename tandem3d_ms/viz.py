@@ -54,6 +54,9 @@ def save_readings_png(path: str | Path, readings: np.ndarray, mesh: trimesh.Trim
     ax.set_zlabel("z [m]")
     ax.set_title(title or f"{len(readings)} readings")
     fig.tight_layout()
-    fig.savefig(path)
+    from tandem3d_ms.objects import atomic_path
+
+    with atomic_path(Path(path)) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
     return path

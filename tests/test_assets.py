@@ -126,3 +126,18 @@ def test_convex_collision_mode_runs(tmp_path, monkeypatch):
     _, info = touching_rollout(env, 0, 80)[-1]
     env.close()
     assert int(info["num_readings"]) > 0
+
+
+def test_a_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_path):
+    from tandem3d_ms.objects import atomic_path, atomic_write_bytes
+
+    target = tmp_path / "cell.json"
+    atomic_write_bytes(target, b"old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            assert tmp.suffix == ".json" and tmp.parent == tmp_path  # writers that go by the suffix still work
+            tmp.write_bytes(b"half")
+            raise RuntimeError("killed while writing")
+    assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["cell.json"]
+    atomic_write_bytes(target, b"new")
+    assert target.read_bytes() == b"new" and len(list(tmp_path.iterdir())) == 1
