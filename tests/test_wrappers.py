@@ -1,0 +1,38 @@
+"""The env in the RL libraries people use: stable-baselines3's env checker and PPO take it as it comes."""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from conftest import requires_objects
+from tandem3d_ms.wrappers import ArrayObservations, make_sb3_env
+
+sb3 = pytest.importorskip("stable_baselines3")  # in the [test] extra
+
+
+@requires_objects
+def test_stable_baselines3_checks_and_trains_on_the_env():
+    from stable_baselines3.common.env_checker import check_env
+
+    env = make_sb3_env(max_episode_steps=20, object_ids=["025_mug"])
+    check_env(env, warn=False)  # raises on any observation that does not match its space
+    obs, _ = env.reset(seed=3)
+    assert obs["num_readings"].shape == (1,) and obs["new_reading"].dtype == np.bool_
+    for _ in range(20):
+        obs, _, terminated, truncated, _ = env.step(5)  # straight down onto the mug
+        if terminated or truncated:
+            break
+    base = env.unwrapped
+    assert obs["num_readings"][0] == min(base.num_readings, base.max_readings) and obs["steps"][0] == base.counts["steps"]
+    model = sb3.PPO("MultiInputPolicy", env, n_steps=32, batch_size=16, n_epochs=1, seed=0)
+    model.learn(64)
+    action, _ = model.predict(env.reset(seed=4)[0], deterministic=True)
+    assert env.action_space.contains(int(action))
+    env.close()
+
+
+def test_array_observations_refuses_what_it_cannot_wrap():
+    env = gym.make("CartPole-v1")
+    with pytest.raises(TypeError, match="wraps a Dict observation space"):
+        ArrayObservations(env)
