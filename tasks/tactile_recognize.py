@@ -58,6 +58,9 @@ BACKFACE_SEPARATION = -SUBSTEP_DISPLACEMENT
 PHANTOM_DISTANCE = 5e-3  # a deep contact whose point lies farther than this outside the true surface is ignored
 SEPARATION_MARGIN = 3e-3  # slack for PhysX separations: near mesh edges they run up to ~2.5 mm high
 TABLE_SHIFT = 0.02  # the table (and the object on it) moves in height by U(-2, 2) cm
+START_CLEARANCE = 0.01  # the finger starts at least this far above the tallest object on the highest table
+MAX_OBJECT_HEIGHT = START_QPOS[2] - TABLE_SHIFT - START_CLEARANCE
+RESET_OPTIONS = ("object_name", "object_id", "reconfigure", "env_idx")  # ours, then ManiSkill's
 TABLE_HALF_SIZE = (0.4, 0.4, 0.05)
 NUM_MARKERS = 128  # reading markers drawn in rendered frames (the most recent ones)
 PARKED = np.array([0.0, 0.0, -10.0])  # where unused objects and markers wait, far from everything
@@ -177,6 +180,11 @@ class TactileRecognizeEnv(BaseEnv):
         if int(max_readings) < 1:
             raise ValueError(f"max_readings={max_readings!r}; expected a positive integer")
         self.object_assets = resolve_objects(tuple(object_ids), object_dir)
+        for asset in self.object_assets:
+            if asset.height > MAX_OBJECT_HEIGHT:
+                raise ValueError(f"object {asset.name!r} is {asset.height:.3f} m tall; the finger starts at "
+                                 f"{START_QPOS[2]:.2f} m over a table that rises up to {TABLE_SHIFT} m: expected "
+                                 f"objects at most {MAX_OBJECT_HEIGHT:.3f} m tall (in metres, upright; scale the mesh)")
         self.object_names = tuple(a.name for a in self.object_assets)
         self.noise = self.base_noise = make_noise(noise, contact_prob, localization_mean)
         self.noise_levels = check_noise_levels(noise_levels)
@@ -303,6 +311,9 @@ class TactileRecognizeEnv(BaseEnv):
                           float(self._rng.uniform(base.localization_mean, max(localization, base.localization_mean))))
 
     def _choose_object(self, options: dict) -> int:
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"reset option {unknown[0]!r} is unknown; expected keys among {list(RESET_OPTIONS)}")
         if "object_name" in options:
             name = options["object_name"]
             if name not in self.object_names:

@@ -78,6 +78,13 @@ def test_each_action_moves_the_apex_as_specified(env, action):
     np.testing.assert_allclose(Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix(), base.finger_rot, atol=1e-5)
 
 
+def test_a_misspelled_reset_option_is_refused(env):
+    with pytest.raises(ValueError, match="reset option 'object' is unknown.*'object_name'"):
+        env.reset(seed=0, options={"object": "025_mug"})
+    env.reset(seed=0, options={"object_name": "025_mug"})
+    assert env.unwrapped.object_name == "025_mug"
+
+
 @pytest.mark.parametrize("bad", [12, -1, 3.0, "1", None, True, np.array([1, 2]), np.array([0.5]),
                                  np.zeros((1, 1, 1), dtype=int)])
 def test_bad_actions_raise_value_error_naming_the_value(env, bad):
@@ -294,13 +301,18 @@ def test_missing_assets_name_the_download_command_and_variable(tmp_path, monkeyp
         gym.make("TactileRecognize-v0", object_dir=str(tmp_path / "nowhere"))
     monkeypatch.delenv("TANDEM3D_OBJECT_DIR", raising=False)
     monkeypatch.setenv("MS_ASSET_DIR", str(tmp_path))
-    with pytest.raises(FileNotFoundError, match="download_asset ycb"):
-        gym.make("TactileRecognize-v0")
+    with pytest.raises(FileNotFoundError, match="download_asset ycb"):  # not among the packaged YCB10
+        gym.make("TactileRecognize-v0", object_ids=["011_banana"])
 
 
-def test_bad_kwargs_are_refused():
+def test_bad_kwargs_are_refused(tmp_path):
     with pytest.raises(ValueError, match="noise"):
         gym.make("TactileRecognize-v0", noise="medium")
+    tall = tmp_path / "pole"  # a 1 m pole: the finger would start inside it
+    tall.mkdir()
+    trimesh.creation.cylinder(radius=0.02, height=1.0).apply_translation([0, 0, 0.5]).export(tall / "collision.obj")
+    with pytest.raises(ValueError, match="'pole' is 1.000 m tall.*at most 0.270 m"):
+        gym.make("TactileRecognize-v0", object_ids=["pole"], object_dir=str(tmp_path))
     with pytest.raises(ValueError, match="num_envs"):
         gym.make("TactileRecognize-v0", num_envs=4)
     with pytest.raises(ValueError, match="collision"):
