@@ -148,6 +148,10 @@ class Eval:
     (``tandem3d export --recovery-after``), else never"""
     max_episode_steps: int = 2000
     object_dir: Optional[str] = None
+    backend: Literal["process", "ray"] = "process"
+    """where episodes run: worker processes here, or Ray tasks (pip install 'tandem3d-ms[ray]')"""
+    address: Optional[str] = None
+    """with --backend ray: a running Ray cluster to join ('auto', or ray://host:10001); default: a local Ray"""
 
 
 @dataclass
@@ -177,7 +181,8 @@ def run_eval(args: Eval) -> dict:
     extra = _noise_overrides(args)
     summary = evaluate(args.checkpoint, noise=args.noise, episodes=args.episodes, seed=args.seed,
                        num_envs=args.num_envs, object_dir=args.object_dir, greedy=args.greedy,
-                       recovery_after=args.recovery_after, max_episode_steps=args.max_episode_steps, **extra)
+                       recovery_after=args.recovery_after, max_episode_steps=args.max_episode_steps,
+                       backend=args.backend, address=args.address, **extra)
     print_summary(summary)
     if args.json is not None:
         print(f"wrote {write_json(summary, args.json)}")
@@ -342,6 +347,10 @@ class Table:
     """where <method>_<noise>.pt are (default: the shipped assets/checkpoints)"""
     max_episode_steps: int = 2000
     object_dir: Optional[str] = None
+    backend: Literal["process", "ray"] = "process"
+    """where episodes run: worker processes here, or Ray tasks (pip install 'tandem3d-ms[ray]')"""
+    address: Optional[str] = None
+    """with --backend ray: a running Ray cluster to join ('auto', or ray://host:10001); default: a local Ray"""
 
 
 @dataclass
@@ -361,6 +370,10 @@ class NoiseSweep:
     checkpoint_dir: Optional[Path] = None
     max_episode_steps: int = 2000
     object_dir: Optional[str] = None
+    backend: Literal["process", "ray"] = "process"
+    """where episodes run: worker processes here, or Ray tasks (pip install 'tandem3d-ms[ray]')"""
+    address: Optional[str] = None
+    """with --backend ray: a running Ray cluster to join ('auto', or ray://host:10001); default: a local Ray"""
 
 
 def table(args: Table) -> dict:
@@ -368,7 +381,8 @@ def table(args: Table) -> dict:
 
     return make_table(list(args.methods), list(args.noises), args.episodes, args.seed, args.out,
                       num_envs=args.num_envs, checkpoint_dir=args.checkpoint_dir,
-                      max_episode_steps=args.max_episode_steps, object_dir=args.object_dir)
+                      max_episode_steps=args.max_episode_steps, object_dir=args.object_dir, backend=args.backend,
+                      address=args.address)
 
 
 def run_noise_sweep(args: NoiseSweep) -> dict:
@@ -377,7 +391,7 @@ def run_noise_sweep(args: NoiseSweep) -> dict:
     return noise_sweep(args.episodes, args.seed, out=args.out, contact=args.contact, localization=args.localization,
                        num_envs=args.num_envs,
                        checkpoint_dir=args.checkpoint_dir, max_episode_steps=args.max_episode_steps,
-                       object_dir=args.object_dir)
+                       object_dir=args.object_dir, backend=args.backend, address=args.address)
 
 
 def main() -> None:
@@ -408,6 +422,16 @@ def main() -> None:
             check_eval_seeds(args.seed, args.episodes)
         except ValueError as error:
             print(f"tandem3d: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
+    if getattr(args, "address", None) is not None and args.backend != "ray":
+        print(f"tandem3d: --address {args.address} needs --backend ray; got --backend {args.backend}", file=sys.stderr)
+        raise SystemExit(2)
+    if getattr(args, "backend", None) == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            print("tandem3d: --backend ray needs Ray; expected it installed: pip install 'tandem3d-ms[ray]'",
+                  file=sys.stderr)
             raise SystemExit(2) from None
     from tandem3d_ms.checkpoint import CheckpointError
     from tandem3d_ms.methods import JournalError

@@ -59,14 +59,14 @@ def summarise(episodes: list[dict], object_names=YCB10) -> dict:
 def evaluate(checkpoint: str | Path, noise: str = "low", episodes: int = 1000, seed: int = 0,
              num_envs: int | None = None, threshold: float | None = None, object_dir: str | None = None,
              max_episode_steps: int = 2000, greedy: bool | None = None, recovery_after: int | None = None,
-             progress: bool = True, **noise_kwargs) -> dict:
+             progress: bool = True, backend: str = "process", address: str | None = None, **noise_kwargs) -> dict:
     """A TANDEM3D checkpoint (explorer + discriminator) over `episodes` recognition episodes."""
     from tandem3d_ms.methods import evaluate_method
 
     return evaluate_method("tandem3d", noise, episodes, seed, num_envs, checkpoint=checkpoint, threshold=threshold,
                            object_dir=object_dir, max_episode_steps=max_episode_steps, greedy=greedy,
-                           recovery_after=recovery_after,
-                           progress=progress, **noise_kwargs)
+                           recovery_after=recovery_after, progress=progress, backend=backend, address=address,
+                           **noise_kwargs)
 
 
 def table_row(summary: dict) -> str:

@@ -270,10 +270,20 @@ def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float, bool
     return done, sum(walls.values()), bool(text) and not text.endswith("\n")
 
 
+BACKENDS = ("process", "ray")
+
+
+def check_backend(backend: str) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r}; expected one of {list(BACKENDS)}")
+
+
 def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, progress: bool = True,
-                 journal: str | Path | None = None) -> tuple[list[dict], float]:
-    """Episodes with seeds seed, seed + 1, ..., seed + episodes - 1, in `num_workers` worker processes: one
-    dict per episode (``EpisodeRunner.run``), in seed order, and the wall time in seconds.
+                 journal: str | Path | None = None, backend: str = "process",
+                 address: str | None = None) -> tuple[list[dict], float]:
+    """Episodes with seeds seed, seed + 1, ..., seed + episodes - 1, in `num_workers` worker processes (or,
+    with ``backend="ray"``, as Ray tasks: ``tandem3d_ms.ray_backend``; `address` joins a cluster): one dict
+    per episode (``EpisodeRunner.run``), in seed order, and the wall time in seconds.
 
     With a `journal` (a JSON-lines file) every finished episode is appended to it as it comes, and a run
     interrupted at any point (kill -9 included) continues from there: episodes already in the journal
@@ -281,9 +291,8 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
     alone, a longer run with the same seed continues a shorter one's journal."""
     import time
     import uuid
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from multiprocessing import get_context
 
+    check_backend(backend)
     start = time.perf_counter()
     seeds = range(seed, seed + episodes)
     done, earlier_wall = {}, 0.0
@@ -301,13 +310,9 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, initial=len(results), unit="episode", dynamic_ncols=True)
-    # forkserver: SAPIEN and torch are not fork-safe once loaded; the workers are not daemons, so CoACD
-    # (which starts processes) can run in them when an object's decomposition is not cached yet.
-    pool = ProcessPoolExecutor(max(1, min(num_workers, len(todo))), mp_context=get_context("forkserver")) if todo else None
+    finished = (_ray_episodes if backend == "ray" else _process_episodes)(spec, todo, num_workers, address)
     try:
-        futures = [pool.submit(_run_episode, spec, s) for s in todo]
-        for future in as_completed(futures):
-            episode = future.result()
+        for episode in finished:
             results.append(episode)
             if journal is not None:
                 with journal.open("a") as f:  # one line per episode: a crash cuts at most the last one
@@ -317,11 +322,35 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
                 bar.update(1)
                 bar.set_postfix(success=f"{np.mean([r['success'] for r in results]):.3f}")
     finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        finished.close()
         if bar is not None:
             bar.close()
     return sorted(results, key=lambda r: r["seed"]), earlier_wall + time.perf_counter() - start
+
+
+def _process_episodes(spec: EpisodeSpec, seeds: list[int], num_workers: int, address: str | None = None):
+    """The episodes of `seeds` as they finish, in a pool of worker processes (`address` unused)."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    if not seeds:
+        return
+    # forkserver: SAPIEN and torch are not fork-safe once loaded; the workers are not daemons, so CoACD
+    # (which starts processes) can run in them when an object's decomposition is not cached yet.
+    pool = ProcessPoolExecutor(max(1, min(num_workers, len(seeds))), mp_context=get_context("forkserver"))
+    try:
+        futures = [pool.submit(_run_episode, spec, s) for s in seeds]
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray_episodes(spec: EpisodeSpec, seeds: list[int], num_workers: int, address: str | None = None):
+    from tandem3d_ms.ray_backend import ray_episodes
+
+    if seeds:
+        yield from ray_episodes(spec, seeds, num_workers, address)
 
 
 def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None = None,
@@ -356,16 +385,17 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
 
 def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
                     num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None,
-                    **spec_kwargs) -> dict:
+                    backend: str = "process", address: str | None = None, **spec_kwargs) -> dict:
     """Table I numbers of one method under one noise (``evaluate_spec``), `spec_kwargs` going to
     ``method_spec`` (checkpoint, checkpoint_dir, threshold, object_dir, max_episode_steps, greedy,
     recovery_after, noise overrides)."""
     run_spec, path = method_spec(method, noise, **spec_kwargs)
-    return evaluate_spec(run_spec, path, episodes, seed, num_envs, progress, journal)
+    return evaluate_spec(run_spec, path, episodes, seed, num_envs, progress, journal, backend, address)
 
 
 def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000, seed: int = 0,
-                  num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None) -> dict:
+                  num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None,
+                  backend: str = "process", address: str | None = None) -> dict:
     """``evaluate.summarise``'s dict of `run_spec`'s episodes (`path`: its checkpoint, from ``method_spec``),
     plus the method, settings and the key of what it ran (``spec_key``), over the episodes with seeds
     seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per core; the numbers do not
@@ -374,7 +404,7 @@ def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000
     from tandem3d_ms.evaluate import summarise
 
     num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
-    results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal)
+    results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal, backend, address)
     env_kwargs = dict(run_spec.env_kwargs)
     summary = summarise(results, **({"object_names": tuple(env_kwargs["object_ids"])} if "object_ids" in env_kwargs
                                     else {}))

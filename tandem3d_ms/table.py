@@ -62,7 +62,7 @@ def keep_replaced(path: Path, new: dict) -> Path | None:
 
 
 def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, num_envs: int | None = None,
-             **spec_kwargs) -> dict:
+             backend: str = "process", address: str | None = None, **spec_kwargs) -> dict:
     """Evaluate one cell, or return it from `path` when already done with the same spec (`spec_kwargs`:
     ``methods.method_spec``'s)."""
     run_spec, checkpoint = method_spec(method, noise, **spec_kwargs)
@@ -74,7 +74,8 @@ def run_cell(path: Path, method: str, noise: str, episodes: int, seed: int, num_
     # Every finished episode of the cell, kept: an interrupted cell continues from it, a longer one (same
     # seed) extends it, and it records each episode's seed, object, prediction, #actions and #points.
     journal = path.with_suffix(".episodes.jsonl")
-    summary = evaluate_spec(run_spec, checkpoint, episodes, seed, num_envs, journal=journal)
+    summary = evaluate_spec(run_spec, checkpoint, episodes, seed, num_envs, journal=journal, backend=backend,
+                            address=address)
     kept = keep_replaced(path, summary)
     if kept is not None:
         print(f"{method:14s} {noise:5s} the cell it replaces is kept as {kept}")
