@@ -553,6 +553,108 @@ class TactileRecognizeEnv(BaseEnv):
             self.counts["fake_readings"] += int(true_reading is None)
         self.last_move = flags
 
+    # ------------------------------------------------------------------ state (save and restore)
+    COUNT_KEYS = ("steps", "readings", "true_readings", "fake_readings", "blocked", "out_of_bounds", "physx_queries")
+    MOVE_FLAGS = ("blocked", "out_of_bounds", "touched_object", "touched_mount", "touched_table", "fake_reading")
+
+    def _task_state(self) -> dict[str, np.ndarray]:
+        """Everything an episode's future depends on beyond PhysX's own state (which holds only the finger:
+        the table and objects are static and placed by this task): pose, object and table, readings,
+        counters, the episode's noise and its random generator, each as a float64 row (exact for these)."""
+        rng = self._rng.bit_generator.state
+        words = lambda value, n: [(int(value) >> (32 * i)) & 0xFFFFFFFF for i in range(n)]  # noqa: E731
+        return dict(
+            finger_pos=self.finger_pos, finger_rot=self.finger_rot.ravel(), object_id=[self.object_id],
+            table_shift=[self.table_shift], object_pose=self.object_pose, readings=self.readings.ravel(),
+            true_readings=self.true_readings.ravel(), reading_steps=self.reading_steps,
+            num_readings=[self.num_readings], new_reading=[self.new_reading],
+            counts=[self.counts[k] for k in self.COUNT_KEYS], last_move=[self.last_move[k] for k in self.MOVE_FLAGS],
+            separation_bound=[self._separation_bound], blocked_inside=[self._blocked_inside],
+            noise=[self.noise.contact_prob, self.noise.localization_mean],
+            rng=words(rng["state"]["state"], 4) + words(rng["state"]["inc"], 4) + [rng["has_uint32"], rng["uinteger"]],
+            elapsed_steps=[int(self.elapsed_steps[0])])
+
+    def get_state_dict(self):
+        """ManiSkill's state (the finger's articulation) plus the task's (``_task_state``) under "task", so
+        that ``set_state_dict`` brings an episode back to where it was, readings and randomness included."""
+        state = super().get_state_dict()
+        state["task"] = {k: torch.as_tensor(np.asarray(v, dtype=np.float64).reshape(1, -1))
+                         for k, v in self._task_state().items()}
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
+        if "task" not in state:
+            raise ValueError(f"state has {sorted(state)}; expected a TactileRecognize-v0 state with 'task' "
+                             "(from get_state_dict)")
+        task = {k: np.asarray(torch.as_tensor(v).cpu(), dtype=np.float64).reshape(-1) for k, v in state["task"].items()}
+        super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
+        self.object_id = int(task["object_id"][0])
+        self.object_name = self.object_names[self.object_id]
+        self.table_shift = float(task["table_shift"][0])
+        self.table.set_pose(sapien.Pose(p=[0, 0, self.table_shift - TABLE_HALF_SIZE[2]]))
+        self.object_pose = task["object_pose"].copy()
+        for i, obj in enumerate(self.objects):
+            obj.set_pose(sapien.Pose(p=self.object_pose[:3], q=self.object_pose[3:]) if i == self.object_id
+                         else sapien.Pose(p=PARKED + [0.5 * i, 0, 0]))
+        self.finger_pos, self.finger_rot = task["finger_pos"].copy(), task["finger_rot"].reshape(3, 3).copy()
+        self.agent.teleport(self.finger_pos, self.finger_rot)
+        self.readings = task["readings"].reshape(self.max_readings, 6).astype(np.float32)
+        self.true_readings = task["true_readings"].reshape(self.max_readings, 6).astype(np.float32)
+        self.reading_steps = task["reading_steps"].astype(np.int32)
+        self.num_readings, self.new_reading = int(task["num_readings"][0]), bool(task["new_reading"][0])
+        self.counts = {k: int(v) for k, v in zip(self.COUNT_KEYS, task["counts"])}
+        self.last_move = {k: bool(v) for k, v in zip(self.MOVE_FLAGS, task["last_move"])}
+        self._separation_bound, self._blocked_inside = float(task["separation_bound"][0]), bool(task["blocked_inside"][0])
+        self.noise = NoiseModel(float(task["noise"][0]), float(task["noise"][1]))
+        words = [int(w) for w in task["rng"]]
+        join = lambda ws: sum(w << (32 * i) for i, w in enumerate(ws))  # noqa: E731
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = dict(bit_generator="PCG64", state=dict(state=join(words[:4]), inc=join(words[4:8])),
+                                             has_uint32=words[8], uinteger=words[9])
+        self._elapsed_steps[:] = int(task["elapsed_steps"][0])
+        if self.markers:  # the most recent readings, as stepping placed them
+            for marker in self.markers:
+                marker.set_pose(sapien.Pose(p=PARKED))
+            kept = min(self.num_readings, self.max_readings)
+            for k in range(max(0, kept - len(self.markers)), kept):
+                number = self.num_readings - kept + k
+                self.markers[number % len(self.markers)].set_pose(sapien.Pose(p=self.readings[k, :3]))
+        self._px.step()  # scene queries see the moved finger only after a step
+
+    def get_state(self):
+        """The state dict flattened in its key order, in float64 (ManiSkill's flattening casts to float32,
+        which would move the restored finger by a rounding error)."""
+        leaves = []
+
+        def walk(node):
+            for value in node.values():
+                walk(value) if isinstance(value, dict) else leaves.append(torch.as_tensor(value).reshape(1, -1).double())
+
+        walk(self.get_state_dict())
+        return torch.cat(leaves, dim=1)
+
+    def set_state(self, state, env_idx: torch.Tensor = None):
+        """The flat vector of ``get_state()`` back into a state dict: this task's layout, since ManiSkill's
+        assumes movable actors, which this scene has none of."""
+        flat = torch.as_tensor(state).reshape(1, -1)
+        template, start, rebuilt = self.get_state_dict(), 0, {}
+
+        def fill(node, into):
+            nonlocal start
+            for key, value in node.items():
+                if isinstance(value, dict):
+                    into[key] = {}
+                    fill(value, into[key])
+                else:
+                    width = value.reshape(1, -1).shape[1]
+                    into[key] = flat[:, start:start + width].reshape(value.shape).to(value.dtype)
+                    start += width
+
+        fill(template, rebuilt)
+        if start != flat.shape[1]:
+            raise ValueError(f"state has {flat.shape[1]} values; expected {start} (a get_state() of this env)")
+        self.set_state_dict(rebuilt, env_idx)
+
     # ------------------------------------------------------------------ observations and info
     def tip_axis(self) -> np.ndarray:
         """Unit vector the finger points along (from the mount towards the tip)."""

@@ -421,3 +421,42 @@ def test_the_table_is_the_floor_of_the_workspace(env):
                 break
         assert info["touched_table"] and int(obs["num_readings"]) == 0
         assert base.finger_pos[2] < 0.0 and 0.0 <= base.finger_pos[2] - base.table_shift < 0.0025
+
+
+def test_a_saved_state_replays_the_same_readings_poses_and_steps():
+    """get_state_dict / set_state_dict (and the flat get_state / set_state) bring an episode back: the same
+    moves then give the same readings, poses and step counts, noise and its randomness included, also
+    after a reset to another seed and object in between."""
+    from tandem3d_ms.explorers import TouchSeekingExplorer
+
+    env = make_env(noise="high")
+    base = env.unwrapped
+    explorer = TouchSeekingExplorer(seed=5)
+    obs, _ = env.reset(seed=5, options={"object_name": "006_mustard_bottle"})
+    for _ in range(30):
+        obs, *_ = env.step(explorer.act(obs))
+    saved, flat = base.get_state_dict(), base.get_state()
+    moves = []
+
+    def play(obs, choose):
+        out = []
+        for i in range(25):
+            obs, _, _, _, info = env.step(choose(obs, i))
+            out.append((obs["readings"][:int(obs["num_readings"])].copy(), obs["finger_pose"].copy(),
+                        int(obs["steps"]), bool(info["fake_reading"]), int(info["object_id"])))
+        return out
+
+    first = play(obs, lambda o, i: moves.append(explorer.act(o)) or moves[-1])
+    assert first[-1][2] == 55 and len(first[-1][0]) > len(first[0][0])  # it touched on the way
+    for restore in (lambda: base.set_state_dict(saved), lambda: base.set_state(flat)):
+        env.reset(seed=99, options={"object_name": "025_mug"})  # another episode in between
+        restore()
+        assert base.object_name == "006_mustard_bottle" and base.counts["steps"] == 30
+        again = play(None, lambda o, i: moves[i])
+        for a, b in zip(first, again):
+            np.testing.assert_array_equal(a[0], b[0])
+            np.testing.assert_array_equal(a[1], b[1])
+            assert a[2:] == b[2:]
+    with pytest.raises(ValueError, match="expected a TactileRecognize-v0 state with 'task'"):
+        base.set_state_dict({"articulations": saved["articulations"]})
+    env.close()
