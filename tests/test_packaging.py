@@ -1,6 +1,7 @@
 """The package as a user installs it: a plain (non-editable) install finds its shipped checkpoints."""
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -9,7 +10,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_a_non_editable_install_finds_the_shipped_checkpoints(tmp_path):
-    build = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+    isolation = [] if importlib.util.find_spec("setuptools") is None else ["--no-build-isolation"]  # offline if it can
+    build = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", *isolation,
                             "--target", str(tmp_path / "site"), str(ROOT)], capture_output=True, text=True)
     assert build.returncode == 0, build.stderr[-2000:]
     probe = ("import sys; sys.path.insert(0, sys.argv[1]); import tandem3d_ms.methods as m; "
