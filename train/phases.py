@@ -101,7 +101,8 @@ class DiscriminatorBatches:
 
 
 def compute_threads(state: TrainState, alone: bool) -> None:
-    """Torch threads of the main process: every core while no worker runs (`alone`), else the recipe's."""
+    """Torch threads of the main process: every core while no worker steps (`alone`: between rollouts the
+    workers wait on their pipes), else the recipe's."""
     torch.set_num_threads((os.cpu_count() or 1) if alone else state.recipe.threads)
 
 
@@ -332,6 +333,7 @@ def dagger(state: TrainState) -> None:
                 object_ids = np.asarray(info["object_id"]).copy()  # a finished env's entry is its next episode's
             clock.env_steps += cfg.steps * recipe.num_envs
             state.global_step += cfg.steps * recipe.num_envs
+            compute_threads(state, alone=True)  # the workers wait while the networks learn
             bc_loss = value_loss = torch.tensor(float("nan"))
             for _ in range(cfg.bc_steps):
                 points, mask, labels = state.dagger.sample(state.generator, half if state.demos else 2 * half)
@@ -346,6 +348,7 @@ def dagger(state: TrainState) -> None:
                      for _ in range(cfg.disc_updates if state.buffer.size else 0)]
             disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0)) if stats else (float("nan"),) * 2
             send_discriminator(state, envs)
+            compute_threads(state, alone=False)
             row = dict(phase="dagger", iteration=round_, wall_time=round(clock.elapsed(), 1), episodes=len(episodes),
                        **episode_stats(episodes), disc_accuracy=disc_accuracy, disc_loss=disc_loss,
                        policy_loss=float(bc_loss.detach()), value_loss=float(value_loss.detach()))

@@ -179,7 +179,8 @@ def ppo(state: TrainState) -> None:
             clock.env_steps += batch_size
             state.global_step += batch_size
 
-            # -- advantages
+            # -- advantages (the workers wait from here to the next rollout: the main process takes every core)
+            compute_threads(state, alone=True)
             t0 = time.perf_counter()
             with torch.no_grad():
                 next_value = policy(explorer, *explorer_inputs(state, obs), cfg.detach_critic, cfg.mask_rotations)[1]
@@ -231,6 +232,7 @@ def ppo(state: TrainState) -> None:
                      for _ in range(cfg.disc_updates if state.buffer.size else 0)]
             disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0)) if stats else (float("nan"),) * 2
             send_discriminator(state, envs)
+            compute_threads(state, alone=False)
             clock_parts["update"] += t1 - t0
             clock_parts["discriminator"] += time.perf_counter() - t1
             variance = float(b_returns.var())
