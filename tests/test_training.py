@@ -206,6 +206,24 @@ def test_presets_pass_their_own_checks(name):
 
 
 # ---------------------------------------------------------------------- PPO's pieces
+def test_the_dagger_buffer_keeps_every_state_in_order_across_growth_and_a_save():
+    from tandem3d_ms.train.state import DaggerBuffer
+
+    buffer, rows = DaggerBuffer(width=5, features=3), []
+    for step in range(700):  # past the first capacity (1,024 states), two at a time
+        points = torch.full((2, 5, 3), float(step))
+        buffer.add(points, torch.ones(2, 5, dtype=torch.bool), [step % 12, (step + 1) % 12])
+        rows += [step, step]
+    assert buffer.size == 1400 and torch.equal(buffer.points[:, 0, 0], torch.tensor(rows, dtype=torch.float32))
+    assert buffer.actions[-2:].tolist() == [699 % 12, 700 % 12]
+    again = DaggerBuffer(width=5, features=3)
+    again.load(buffer.state())
+    a, b = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    for x, y in zip(buffer.sample(a, 64), again.sample(b, 64)):
+        assert torch.equal(x, y)
+    assert buffer.state()["points"].shape == (1400, 5, 3)  # saved without the spare storage
+
+
 def test_a_softened_start_policy_keeps_its_greedy_moves_and_samples_more_widely():
     from tandem3d_ms.models import Explorer
     from tandem3d_ms.train.ppo import policy, soften

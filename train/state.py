@@ -73,32 +73,55 @@ class CloudBuffer:
 
 
 class DaggerBuffer:
-    """Explorer inputs the explorer itself visited, with the expert's move for each (all rounds kept)."""
+    """Explorer inputs the explorer itself visited, with the expert's move for each (all rounds kept), in
+    storage that doubles when full (adding a step costs that step, not a copy of everything so far)."""
 
     def __init__(self, width: int, features: int):
-        self.points = torch.zeros(0, width, features)
-        self.mask = torch.zeros(0, width, dtype=torch.bool)
-        self.actions = torch.zeros(0, dtype=torch.long)
+        self._points = torch.zeros(0, width, features)
+        self._mask = torch.zeros(0, width, dtype=torch.bool)
+        self._actions = torch.zeros(0, dtype=torch.long)
+        self._size = 0
 
     @property
     def size(self) -> int:
-        return len(self.actions)
+        return self._size
+
+    @property
+    def points(self) -> torch.Tensor:
+        return self._points[:self._size]
+
+    @property
+    def mask(self) -> torch.Tensor:
+        return self._mask[:self._size]
+
+    @property
+    def actions(self) -> torch.Tensor:
+        return self._actions[:self._size]
 
     def add(self, points, mask, actions):
-        width = self.points.shape[1]
-        self.points = torch.cat([self.points, points[:, :width]])
-        self.mask = torch.cat([self.mask, mask[:, :width]])
-        self.actions = torch.cat([self.actions, torch.as_tensor(actions, dtype=torch.long)])
+        width, count = self._points.shape[1], len(points)
+        if self._size + count > len(self._actions):
+            capacity = max(self._size + count, 2 * len(self._actions), 1024)
+            grown = [torch.zeros(capacity, *t.shape[1:], dtype=t.dtype) for t in (self._points, self._mask, self._actions)]
+            for new, old in zip(grown, (self._points, self._mask, self._actions)):
+                new[:self._size] = old[:self._size]
+            self._points, self._mask, self._actions = grown
+        end = self._size + count
+        self._points[self._size:end] = points[:, :width]
+        self._mask[self._size:end] = mask[:, :width]
+        self._actions[self._size:end] = torch.as_tensor(actions, dtype=torch.long)
+        self._size = end
 
     def sample(self, generator, n):
         index = torch.randint(self.size, (n,), generator=generator)
-        return self.points[index], self.mask[index], self.actions[index]
+        return self._points[index], self._mask[index], self._actions[index]
 
     def state(self):
-        return dict(points=self.points, mask=self.mask, actions=self.actions)
+        return dict(points=self.points.clone(), mask=self.mask.clone(), actions=self.actions.clone())
 
     def load(self, state):
-        self.points, self.mask, self.actions = state["points"], state["mask"], state["actions"]
+        self._points, self._mask, self._actions = state["points"], state["mask"], state["actions"]
+        self._size = len(self._actions)
 
 
 def discriminator_step(discriminator, optimizer, clouds, mask, labels) -> tuple[float, float]:
