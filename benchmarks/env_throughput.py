@@ -30,8 +30,9 @@ def run_ours(object_id: str, steps: int, explorer_name: str, seed: int = 0) -> d
 
     import tandem3d_ms  # noqa: F401
     from tandem3d_ms.explorers import EXPLORERS
+    from tandem3d_ms.wrappers import FlatObservations
 
-    env = CPUGymWrapper(gym.make("TactileRecognize-v0", object_ids=[object_id], max_episode_steps=10**9))
+    env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", object_ids=[object_id], max_episode_steps=10**9)))
     explorer = EXPLORERS[explorer_name](seed=seed)
     obs, _ = env.reset(seed=seed)
     start = time.perf_counter()
@@ -49,9 +50,10 @@ def run_resets(count: int = 200) -> dict:
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
     import tandem3d_ms  # noqa: F401
+    from tandem3d_ms.wrappers import FlatObservations
 
     start = time.perf_counter()
-    env = CPUGymWrapper(gym.make("TactileRecognize-v0"))
+    env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0")))
     make_seconds = time.perf_counter() - start
     start = time.perf_counter()
     for seed in range(count):

@@ -10,6 +10,7 @@ from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
 import tandem3d_ms  # noqa: F401
 from tandem3d_ms.explorers import TouchSeekingExplorer
+from tandem3d_ms.wrappers import FlatObservations
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser()
@@ -17,8 +18,8 @@ if __name__ == "__main__":
     parser.add_argument("--object", default="019_pitcher_base")
     parser.add_argument("--steps", type=int, default=70)
     args = parser.parse_args()
-    env = CPUGymWrapper(gym.make("TactileRecognize-v0", render_mode="rgb_array",
-                                 human_render_camera_configs=dict(width=640, height=480)))
+    env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", render_mode="rgb_array",
+                                                  human_render_camera_configs=dict(width=640, height=480))))
     obs, _ = env.reset(seed=2, options={"object_name": args.object})
     explorer = TouchSeekingExplorer(seed=2)
     for _ in range(args.steps):

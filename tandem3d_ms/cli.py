@@ -72,12 +72,14 @@ def demo(args: Demo) -> dict:
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
     from mani_skill.utils.wrappers.record import RecordEpisode
 
+    from tandem3d_ms.wrappers import FlatObservations
+
     from tandem3d_ms.explorers import EXPLORERS
     from tandem3d_ms.viz import save_readings_png
 
     prepare_assets(PrepareAssets(args.object_dir, args.object_set))
     args.out.mkdir(parents=True, exist_ok=True)
-    env = CPUGymWrapper(_make_env(args))
+    env = FlatObservations(CPUGymWrapper(_make_env(args)))
     explorer = EXPLORERS[args.explorer](seed=args.seed)
     rows = []
     start = time.perf_counter()
@@ -88,7 +90,7 @@ def demo(args: Demo) -> dict:
             obs, _, _, truncated, info = env.step(explorer.act(obs))
             if truncated:
                 break
-        rows.append(dict(episode=episode, object=info["object_name"], actions=int(info["count_steps"]),
+        rows.append(dict(episode=episode, object=env.unwrapped.object_name, actions=int(info["count_steps"]),
                          readings=int(info["num_readings"]), fake_readings=int(info["count_fake_readings"]),
                          blocked=int(info["count_blocked"]), out_of_bounds=int(info["count_out_of_bounds"])))
     seconds = time.perf_counter() - start
@@ -104,7 +106,7 @@ def demo(args: Demo) -> dict:
     if args.video_steps > 0:
         env = RecordEpisode(_make_env(args, render_mode="rgb_array"), str(args.out / "videos"),
                             save_trajectory=False, save_video=True, video_fps=20, max_steps_per_video=args.video_steps)
-        env = CPUGymWrapper(env)
+        env = FlatObservations(CPUGymWrapper(env))
         obs, info = env.reset(seed=args.seed)
         explorer.reset()
         for _ in range(args.video_steps):
@@ -127,7 +129,8 @@ def demo(args: Demo) -> dict:
 class Eval:
     """Evaluate a checkpoint: the paper's Table I row, per-object accuracy and confusion matrix."""
 
-    checkpoint: Path = Path("assets/checkpoints/tandem3d_low.pt")
+    checkpoint: Optional[Path] = None
+    """default: the shipped TANDEM3D checkpoint for --noise (low-noise for "none")"""
     noise: Literal["none", "low", "high"] = "low"
     episodes: int = 1000
     seed: int = 0
@@ -159,7 +162,8 @@ class Render:
     """Videos of a checkpoint's episodes (readings as markers, prediction and confidence on the frame)
     and a PNG of each episode's readings and normals at termination."""
 
-    checkpoint: Path = Path("assets/checkpoints/tandem3d_low.pt")
+    checkpoint: Optional[Path] = None
+    """default: the shipped TANDEM3D checkpoint for --noise (low-noise for "none")"""
     episodes: int = 2
     out: Path = Path("results/render")
     noise: Literal["none", "low", "high"] = "low"
@@ -175,11 +179,18 @@ def _noise_overrides(args) -> dict:
             if v is not None}
 
 
+def _shipped(checkpoint: Path | None, noise: str) -> Path:
+    """`checkpoint`, or the shipped TANDEM3D checkpoint for `noise`."""
+    from tandem3d_ms.methods import checkpoint_path
+
+    return checkpoint or checkpoint_path("tandem3d", noise if noise != "none" else "low")
+
+
 def run_eval(args: Eval) -> dict:
     from tandem3d_ms.evaluate import evaluate, print_summary, write_json
 
     extra = _noise_overrides(args)
-    summary = evaluate(args.checkpoint, noise=args.noise, episodes=args.episodes, seed=args.seed,
+    summary = evaluate(_shipped(args.checkpoint, args.noise), noise=args.noise, episodes=args.episodes, seed=args.seed,
                        num_envs=args.num_envs, object_dir=args.object_dir, greedy=args.greedy,
                        recovery_after=args.recovery_after, max_episode_steps=args.max_episode_steps,
                        backend=args.backend, address=args.address, **extra)
@@ -197,10 +208,11 @@ def render(args: Render) -> list[Path]:
     from tandem3d_ms.methods import EpisodeRunner, episode_spec
     from tandem3d_ms.viz import save_readings_png
 
-    data = load_checkpoint(args.checkpoint, require=("explorer", "discriminator"))
+    checkpoint = _shipped(args.checkpoint, args.noise)
+    data = load_checkpoint(checkpoint, require=("explorer", "discriminator"))
     # The evaluation's episode runner, in this process: episode i is the one `tandem3d eval` runs with the
     # same seed (the env and the explorer seeded with seed + i).
-    runner = EpisodeRunner(episode_spec("tandem3d", args.checkpoint, data, noise=args.noise, object_dir=args.object_dir,
+    runner = EpisodeRunner(episode_spec("tandem3d", checkpoint, data, noise=args.noise, object_dir=args.object_dir,
                                         render_mode="rgb_array", max_episode_steps=2000))
     env, base = runner.env, runner.env.unwrapped
     args.out.mkdir(parents=True, exist_ok=True)
@@ -300,7 +312,6 @@ def record(args: Trajectories) -> Path:
     import os
     import sys
 
-    from tandem3d_ms.methods import checkpoint_path
     from tandem3d_ms.seeds import check_training_seeds
     from tandem3d_ms.trajectories import record_trajectories, save_trajectories
 
@@ -311,7 +322,7 @@ def record(args: Trajectories) -> Path:
     except ValueError as error:
         print(f"tandem3d trajectories: {error}", file=sys.stderr)
         raise SystemExit(2) from None
-    checkpoint = args.checkpoint or checkpoint_path("tandem3d", args.noise if args.noise != "none" else "low")
+    checkpoint = _shipped(args.checkpoint, args.noise)
     workers = args.num_envs or os.cpu_count() or 1
     extra = _noise_overrides(args)
     trajectories = record_trajectories(checkpoint, args.episodes, args.steps, args.seed, workers, args.noise,

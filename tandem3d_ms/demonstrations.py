@@ -36,9 +36,10 @@ def _record(job: tuple) -> list[dict]:
 
     import tandem3d_ms  # noqa: F401  (registers the env in this process)
     from tandem3d_ms.explorers import EXPLORERS
+    from tandem3d_ms.wrappers import FlatObservations
 
     torch.set_num_threads(1)
-    env = CPUGymWrapper(gym.make("TactileRecognize-v0", max_episode_steps=steps + 1, **env_kwargs))
+    env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", max_episode_steps=steps + 1, **env_kwargs)))
     demos = []
     for seed in seeds:
         obs, info = env.reset(seed=int(seed))

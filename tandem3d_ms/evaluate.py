@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tandem3d_ms.checkpoint import load_checkpoint, load_state
+from tandem3d_ms.checkpoint import CheckpointError, load_checkpoint, load_state
 from tandem3d_ms.models import NUM_OBJECTS, Discriminator, Explorer
 from tandem3d_ms.objects import YCB10, atomic_write_bytes
 
@@ -21,8 +21,12 @@ def load_agent(checkpoint: str | Path, all_in_one: bool = False) -> tuple[Explor
     data = load_checkpoint(checkpoint, require=("explorer",) if all_in_one else ("explorer", "discriminator"))
     num_actions = int(data.get("num_actions", 12))
     if all_in_one and num_actions <= 12:
-        raise ValueError(f"{checkpoint}: an explorer with {num_actions} actions; an all-in-one checkpoint has 12 "
-                         "moves plus one guess per object")
+        raise CheckpointError(f"{checkpoint}: an explorer with {num_actions} actions; expected an all-in-one "
+                              "checkpoint (12 moves plus one guess per object)")
+    if not all_in_one and num_actions != 12:
+        raise CheckpointError(f"{checkpoint} holds an all-in-one explorer ({num_actions} actions: 12 moves plus one "
+                              "guess per object); expected a TANDEM3D checkpoint (12 moves and a discriminator); "
+                              "evaluate it with `tandem3d table --methods all-in-one`")
     explorer = Explorer(num_actions=num_actions, recency=bool(data.get("explorer_recency", False)),
                         counters=bool(data.get("explorer_counters", False)))
     load_state(explorer, data["explorer"], "explorer", checkpoint)

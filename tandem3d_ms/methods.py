@@ -144,6 +144,7 @@ class EpisodeRunner:
         from tandem3d_ms.checkpoint import load_checkpoint
         from tandem3d_ms.evaluate import discriminator_of, load_agent
         from tandem3d_ms.recognition import recognition_env
+        from tandem3d_ms.wrappers import FlatObservations
 
         torch.set_num_threads(1)  # one core per worker process
         method = METHODS[spec.method]
@@ -153,7 +154,7 @@ class EpisodeRunner:
                 self.network, discriminator, _ = load_agent(spec.checkpoint, all_in_one=method.discriminator == "none")
             else:
                 discriminator = discriminator_of(load_checkpoint(spec.checkpoint), spec.checkpoint)
-        env = CPUGymWrapper(gym.make("TactileRecognize-v0", **dict(spec.env_kwargs)))
+        env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", **dict(spec.env_kwargs))))
         self.env = recognition_env(env, method.discriminator, discriminator, spec.threshold, spec.max_points)
         self.discriminator = discriminator
 
@@ -359,7 +360,7 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
                 recovery_after: int | None = None, **noise_kwargs) -> tuple[EpisodeSpec, Path | None]:
     """The spec that runs `method` under `noise`, and its checkpoint (the given one, else the shipped one);
     the checkpoint is loaded here, so that a bad one is refused before any worker starts."""
-    from tandem3d_ms.checkpoint import load_checkpoint
+    from tandem3d_ms.checkpoint import CheckpointError, load_checkpoint
     from tandem3d_ms.evaluate import discriminator_of, load_agent
 
     if method not in METHODS:
@@ -369,8 +370,9 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
     data = {}
     if path is not None:
         if not path.is_file():
-            raise FileNotFoundError(f"{method} under {noise} noise needs {path}; train it as docs/results.md "
-                                    "describes, or pass --checkpoint-dir")
+            hint = "pass an existing --checkpoint" if checkpoint is not None else \
+                "train it as docs/results.md describes, or pass --checkpoint-dir"
+            raise CheckpointError(f"{method} under {noise} noise needs {path}, which does not exist; {hint}")
         if spec.explorer == "network":
             _, _, data = load_agent(path, all_in_one=spec.discriminator == "none")
         else:  # a scripted explorer: the checkpoint's discriminator only

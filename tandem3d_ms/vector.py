@@ -15,9 +15,10 @@ def _env_thunk(env_id: str, kwargs: dict, wrap: Callable | None) -> Callable[[],
         from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
         import tandem3d_ms  # noqa: F401  (registers the env in the worker)
+        from tandem3d_ms.wrappers import FlatObservations
 
         torch.set_num_threads(1)  # one core per worker process
-        env = FreshSeeds(CPUGymWrapper(gym.make(env_id, **kwargs)))
+        env = FreshSeeds(FlatObservations(CPUGymWrapper(gym.make(env_id, **kwargs))))
         return wrap(env) if wrap is not None else env
 
     return make

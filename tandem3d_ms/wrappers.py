@@ -1,15 +1,52 @@
-"""Wrappers that make TactileRecognize-v0 fit RL libraries that expect plain gymnasium envs.
+"""Wrappers between TactileRecognize-v0's ManiSkill observations and the code that reads them.
 
-``make_sb3_env`` builds what stable-baselines3 (``PPO("MultiInputPolicy", env)``, ``check_env``) accepts:
-ManiSkill's ``CPUGymWrapper`` (numpy, one env) under ``ArrayObservations``, which gives every observation
-entry an array of at least one dimension (the wrapper below ManiSkill's turns one-element entries such as
-``num_readings`` into Python scalars, which SB3's checks and flattening refuse).
+The env gives ManiSkill's layout: ``{"agent": {...}, "extra": {...}}`` (``obs_mode="state_dict"``) or one
+vector (``obs_mode="state"``).  ``FlatObservations`` turns the first, as ``CPUGymWrapper`` unbatches it,
+into the flat dict that the learner, explorers and baselines read, one-value entries as scalars;
+``make_cpu_env`` builds that stack.  ``make_sb3_env`` builds what stable-baselines3's
+``PPO("MultiInputPolicy", env)`` and ``check_env`` accept (SB3 takes no nested dicts, nor scalar
+entries): the flat dict under ``ArrayObservations``.  For a plain vector, ``CPUGymWrapper(gym.make(...,
+obs_mode="state"))`` works with SB3's ``MlpPolicy`` as it is.
 """
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+
+class FlatObservations(gym.ObservationWrapper):
+    """ManiSkill's nested observation (unbatched: ``CPUGymWrapper`` below) as one flat dict, the agent's
+    entries first; entries of one value (``num_readings``, ``new_reading``, ``steps``) become scalars."""
+
+    PARTS = ("agent", "extra")
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or tuple(space.spaces) != self.PARTS:
+            raise TypeError(f"FlatObservations wraps the {self.PARTS} observation of obs_mode='state_dict' "
+                            f"under CPUGymWrapper; got {space}")
+        entries = {}
+        for part in self.PARTS:
+            for key, box in space[part].spaces.items():
+                shape = () if box.shape == (1,) else box.shape
+                entries[key] = spaces.Box(box.low.reshape(shape), box.high.reshape(shape), shape, box.dtype)
+        self.observation_space = spaces.Dict(entries)
+        self._scalars = {key for key, box in entries.items() if box.shape == ()}
+
+    def observation(self, observation: dict) -> dict:
+        return {key: value[0] if key in self._scalars else value
+                for part in self.PARTS for key, value in observation[part].items()}
+
+
+def make_cpu_env(env_id: str = "TactileRecognize-v0", **kwargs) -> gym.Env:
+    """One env as the project's code reads it: numpy, unbatched, the flat dict (`kwargs` go to ``gym.make``)."""
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    import tandem3d_ms  # noqa: F401  (registers the env)
+
+    return FlatObservations(CPUGymWrapper(gym.make(env_id, **kwargs)))
 
 
 class ArrayObservations(gym.ObservationWrapper):
@@ -35,8 +72,4 @@ class ArrayObservations(gym.ObservationWrapper):
 
 def make_sb3_env(env_id: str = "TactileRecognize-v0", **kwargs) -> gym.Env:
     """One TactileRecognize-v0 env as stable-baselines3 takes it (`kwargs` go to ``gym.make``)."""
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
-
-    import tandem3d_ms  # noqa: F401  (registers the env)
-
-    return ArrayObservations(CPUGymWrapper(gym.make(env_id, **kwargs)))
+    return ArrayObservations(make_cpu_env(env_id, **kwargs))

@@ -17,6 +17,13 @@ Touches of the mount or the table block motion without a reading.  Noise per ``t
 training, ``noise_levels=(share, contact_prob, localization_mean)`` raises one kind of it in that share of
 episodes to a level drawn up to the given one (``_episode_noise``).
 
+**Observations** (``obs_mode="state_dict"``, ManiSkill's layout, batched tensors): ``agent`` holds the
+finger (``tip_pos``, ``tip_axis``, ``finger_pose``), ``extra`` the touches (``readings`` (512, 6),
+``num_readings``, ``new_reading``, ``reading_steps``, ``steps``); ``obs_mode="state"`` flattens them into
+one vector.  ``tandem3d_ms.wrappers.FlatObservations`` gives the flat dict that the learner reads.
+``step(None)`` makes no move.  Info values are tensors (``object_id``, ``object_pose``, ``true_readings``,
+the move's flags, ``count_*``); ``success`` and ``fail`` stay False, as naming the object is the learner's.
+
 **Randomisation** per episode: the object (uniform, or ``options={"object_name": ...}`` /
 ``{"object_id": ...}``), its yaw (uniform), its x-y position (uniform in the 30 x 30 cm workspace among
 the positions where a downward ray at the workspace centre hits it) and the height of the table with the
@@ -133,15 +140,19 @@ def quat_wxyz(rotation: np.ndarray) -> np.ndarray:
 
 
 def check_action(action: Any, names: tuple[str, ...] = ACTION_NAMES) -> int:
-    """The action as an int in [0, len(names)), or a ValueError naming what was given."""
+    """The action as an int in [0, len(names)), or a ValueError naming what was given.  A float array
+    holding a whole number is taken (ManiSkill's trajectory files store actions as float32)."""
     n = len(names)
     value = action
     if isinstance(value, torch.Tensor):
         value = value.detach().cpu().numpy()
+    if isinstance(value, np.floating):
+        value = np.asarray(value)
     if isinstance(value, np.ndarray):
         if value.size != 1 or value.ndim > 1:
             raise ValueError(f"action {action!r} has shape {value.shape}; expected one integer in [0, {n})")
-        if not np.issubdtype(value.dtype, np.integer):
+        whole_float = np.issubdtype(value.dtype, np.floating) and float(value.reshape(())).is_integer()
+        if not (np.issubdtype(value.dtype, np.integer) or whole_float):
             raise ValueError(f"action {action!r} has dtype {value.dtype}; expected an integer in [0, {n})")
         value = int(value.reshape(()))
     elif isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
@@ -154,7 +165,7 @@ def check_action(action: Any, names: tuple[str, ...] = ACTION_NAMES) -> int:
 @register_env("TactileRecognize-v0", max_episode_steps=2000)
 class TactileRecognizeEnv(BaseEnv):
     SUPPORTED_ROBOTS = ["disco_finger"]
-    SUPPORTED_OBS_MODES = ("state_dict", "none")
+    SUPPORTED_OBS_MODES = ("state_dict", "state", "none")
     SUPPORTED_REWARD_MODES = ("none",)
     agent: DiscoFinger
 
@@ -263,6 +274,14 @@ class TactileRecognizeEnv(BaseEnv):
         self._table_entity = self.table._objs[0]
 
     # ------------------------------------------------------------------ episodes
+    def reset(self, seed=None, options=None):
+        # An unseeded reset draws its episode's seed from the main generator (which the last seed set, so
+        # seeded runs stay reproducible) and resets with it: the seed ManiSkill records (RecordEpisode's
+        # episode_seed) is then the episode's own, and reset(seed=it) replays it.
+        if seed is None:
+            seed = int(np.asarray(self._batched_main_rng.randint(2**31)).reshape(-1)[0])
+        return super().reset(seed=seed, options=options)
+
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         # ManiSkill's episode RNG is re-seeded by reset(seed=...) and runs on across unseeded resets, so
         # seeds reproduce episodes and autoresets still differ; a Generator drawn from it serves this episode.
@@ -358,12 +377,17 @@ class TactileRecognizeEnv(BaseEnv):
 
     # ------------------------------------------------------------------ stepping
     def _step_action(self, action):
+        if action is None:  # ManiSkill's "no action": the finger stays and senses nothing new
+            self.new_reading = False
+            self.last_move = dict.fromkeys(self.MOVE_FLAGS, False)
+            return None
         move = check_action(action)
         self._move(move)
         return torch.tensor([move])
 
     def step(self, action):
-        check_action(action)  # before any wrapper state changes
+        if action is not None:
+            check_action(action)  # before any wrapper state changes
         return super().step(action)
 
     def _subpose(self, move: int, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -665,9 +689,12 @@ class TactileRecognizeEnv(BaseEnv):
         return np.concatenate([self.finger_pos, quat_wxyz(self.finger_rot)])
 
     def evaluate(self):
+        # The env alone never names the object, so it neither succeeds nor fails: recognition and its
+        # success belong to the learner (``tandem3d_ms.recognition`` sets info["success"] when it stops).
         info = dict(
+            success=torch.tensor([False]),
+            fail=torch.tensor([False]),
             object_id=torch.tensor([self.object_id]),
-            object_name=self.object_name,
             object_pose=torch.from_numpy(self.object_pose[None].astype(np.float32)),
             true_readings=torch.from_numpy(self.true_readings[None].copy()),
             num_readings=torch.tensor([self.num_readings]),
@@ -676,16 +703,24 @@ class TactileRecognizeEnv(BaseEnv):
         info.update({f"count_{k}": torch.from_numpy(np.array([v])) for k, v in self.counts.items()})
         return info
 
-    def _get_obs_state_dict(self, info: dict):
+    def _get_obs_agent(self):
+        """The finger: its apex, the axis it points along and its pose (apex, quaternion w, x, y, z)."""
         return dict(
-            readings=torch.from_numpy(self.readings[None].copy()),
-            num_readings=torch.from_numpy(np.array([min(self.num_readings, self.max_readings)], dtype=np.int32)),
             tip_pos=torch.from_numpy(self.finger_pos[None].astype(np.float32)),
             tip_axis=torch.from_numpy(self.tip_axis()[None].astype(np.float32)),
             finger_pose=torch.from_numpy(self.finger_pose()[None].astype(np.float32)),
-            new_reading=torch.from_numpy(np.array([self.new_reading])),
-            # When each reading came (the step count, from 1, after its move) and the steps so far: how
-            # recent a reading is, which an unordered cloud cannot tell.
+        )
+
+    def _get_obs_extra(self, info: dict):
+        """The touches: the most recent readings (oldest first; rows past num_readings are zero), when each
+        came (the step count, from 1, after its move), whether this step gave one, and the steps so far:
+        how recent a reading is, which an unordered cloud cannot tell.  Under obs_mode="state" the
+        readings are one row, so that ManiSkill can flatten the whole observation into one vector."""
+        readings = torch.from_numpy(self.readings[None].copy())
+        return dict(
+            readings=readings.reshape(1, -1) if self.obs_mode == "state" else readings,
+            num_readings=torch.tensor([[min(self.num_readings, self.max_readings)]], dtype=torch.int32),
+            new_reading=torch.tensor([[self.new_reading]]),
             reading_steps=torch.from_numpy(self.reading_steps[None].copy()),
-            steps=torch.from_numpy(np.array([self.counts["steps"]], dtype=np.int32)),
+            steps=torch.tensor([[self.counts["steps"]]], dtype=torch.int32),
         )

@@ -24,7 +24,9 @@ requires_objects = pytest.mark.skipif(not _objects_available(), reason=(
 def make_env(**kwargs):
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
-    return CPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs))
+    from tandem3d_ms.wrappers import FlatObservations
+
+    return FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 import trimesh
+from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 from scipy.spatial.transform import Rotation
 
 from conftest import make_env, requires_objects, touching_rollout
@@ -26,8 +28,36 @@ def test_both_ids_make_the_env_with_discrete_actions():
         env = gym.make(env_id, object_ids=["025_mug"])
         assert env.unwrapped.single_action_space == gym.spaces.Discrete(12)
         obs, info = env.reset(seed=0)
-        assert obs["readings"].shape == (1, 512, 6) and info["object_name"] == "025_mug"
+        assert obs["extra"]["readings"].shape == (1, 512, 6) and env.unwrapped.object_name == "025_mug"
         env.close()
+
+
+def test_observations_follow_maniskills_layout_and_info_values_are_tensors():
+    """ManiSkill's conventions: the agent / extra hooks, "state" as one vector, every info value a batched
+    tensor, success and fail named, step(None) as no move."""
+    env = gym.make("TactileRecognize-v0", object_ids=["025_mug"])
+    obs, info = env.reset(seed=0)
+    assert set(obs) == {"agent", "extra"}
+    assert set(obs["agent"]) == {"tip_pos", "tip_axis", "finger_pose"}
+    assert set(obs["extra"]) == {"readings", "num_readings", "new_reading", "reading_steps", "steps"}
+    for _ in range(30):
+        obs, _, terminated, _, info = env.step(5)  # down onto the mug
+    assert all(isinstance(v, torch.Tensor) and v.shape[0] == 1 for part in obs.values() for v in part.values())
+    assert all(isinstance(v, torch.Tensor) and v.shape[:1] == (1,) for v in info.values()), \
+        {k: type(v) for k, v in info.items()}
+    assert not info["success"].any() and not info["fail"].any() and not terminated.any()
+    assert int(obs["extra"]["num_readings"][0, 0]) > 0
+    base = env.unwrapped
+    pose, counts, readings = base.finger_pose(), dict(base.counts), base.num_readings
+    obs, _, _, _, info = env.step(None)  # no move: the finger stays, no reading, no move counted
+    np.testing.assert_allclose(obs["agent"]["finger_pose"][0].numpy(), pose, atol=1e-6)
+    assert base.counts == counts and base.num_readings == readings and not bool(obs["extra"]["new_reading"])
+    assert not any(bool(info[k]) for k in base.MOVE_FLAGS)
+    env.close()
+    flat = CPUGymWrapper(gym.make("TactileRecognize-v0", object_ids=["025_mug"], obs_mode="state"))
+    vector, _ = flat.reset(seed=0)
+    assert vector.shape == (3 + 3 + 7 + 512 * 6 + 1 + 1 + 512 + 1,) and flat.observation_space.contains(vector)
+    flat.close()
 
 
 def test_episodes_truncate_at_2000_steps(env):
@@ -39,6 +69,7 @@ def test_episodes_truncate_at_2000_steps(env):
 
 
 def test_observation_and_info_layout(env):
+    """The flat dict the project's code reads (FlatObservations over CPUGymWrapper)."""
     obs, info = env.reset(seed=3)
     assert set(obs) == {"readings", "num_readings", "tip_pos", "tip_axis", "finger_pose", "new_reading",
                         "reading_steps", "steps"}
@@ -46,7 +77,7 @@ def test_observation_and_info_layout(env):
     np.testing.assert_allclose(obs["tip_pos"], [0, 0, 0.30], atol=1e-6)
     np.testing.assert_allclose(obs["tip_axis"], [0, 0, -1], atol=1e-6)
     np.testing.assert_allclose(obs["finger_pose"], [0, 0, 0.30, 1, 0, 0, 0], atol=1e-6)
-    assert info["object_name"] == env.unwrapped.object_names[int(info["object_id"])]
+    assert env.observation_space.contains(obs)
     assert info["object_pose"].shape == (7,) and info["true_readings"].shape == (512, 6)
     for flag in ("blocked", "out_of_bounds", "touched_object", "touched_mount", "touched_table", "fake_reading"):
         assert flag in info
@@ -85,7 +116,7 @@ def test_a_misspelled_reset_option_is_refused(env):
     assert env.unwrapped.object_name == "025_mug"
 
 
-@pytest.mark.parametrize("bad", [12, -1, 3.0, "1", None, True, np.array([1, 2]), np.array([0.5]),
+@pytest.mark.parametrize("bad", [12, -1, 3.0, "1", True, np.array([1, 2]), np.array([0.5]),
                                  np.zeros((1, 1, 1), dtype=int)])
 def test_bad_actions_raise_value_error_naming_the_value(env, bad):
     env.reset(seed=0)
@@ -95,7 +126,7 @@ def test_bad_actions_raise_value_error_naming_the_value(env, bad):
 
 def test_valid_action_forms_are_accepted(env):
     env.reset(seed=0)
-    for action in (1, np.int64(0), np.array(2), np.array([3])):
+    for action in (1, np.int64(0), np.array(2), np.array([3]), np.array([4.0], np.float32), torch.tensor([5])):
         env.step(action)
 
 
@@ -220,9 +251,9 @@ def test_placement_covers_the_workspace_centre(env):
 
 def test_reset_options_choose_the_object(env):
     _, info = env.reset(seed=0, options={"object_name": "019_pitcher_base"})
-    assert info["object_name"] == "019_pitcher_base" and int(info["object_id"]) == 5
+    assert env.unwrapped.object_name == "019_pitcher_base" and int(info["object_id"]) == 5
     _, info = env.reset(seed=0, options={"object_id": 3})
-    assert info["object_name"] == "006_mustard_bottle"
+    assert env.unwrapped.object_name == "006_mustard_bottle" and int(info["object_id"]) == 3
     with pytest.raises(ValueError, match="object_name"):
         env.reset(seed=0, options={"object_name": "999_nothing"})
     with pytest.raises(ValueError, match="object_id"):

@@ -102,9 +102,10 @@ def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tm
 
 @requires_objects
 def test_a_missing_checkpoint_names_the_file(tmp_path):
+    from tandem3d_ms.checkpoint import CheckpointError
     from tandem3d_ms.methods import evaluate_method
 
-    with pytest.raises(FileNotFoundError, match="not-go-back_low.pt"):
+    with pytest.raises(CheckpointError, match="not-go-back_low.pt, which does not exist.*--checkpoint-dir"):
         evaluate_method("not-go-back", "low", episodes=1, checkpoint_dir=tmp_path)
     with pytest.raises(ValueError, match="method='greedy'"):
         evaluate_method("greedy", "low", episodes=1)

@@ -7,8 +7,9 @@ import numpy as np
 from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 from mani_skill.utils.wrappers.record import RecordEpisode
 
-from conftest import requires_objects, touching_rollout
+from conftest import make_env, requires_objects, touching_rollout
 from tandem3d_ms.viz import save_readings_png
+from tandem3d_ms.wrappers import FlatObservations
 
 pytestmark = requires_objects
 
@@ -16,7 +17,7 @@ pytestmark = requires_objects
 def test_record_episode_writes_a_video_that_shows_readings(tmp_path):
     env = RecordEpisode(gym.make("TactileRecognize-v0", object_ids=["019_pitcher_base"], render_mode="rgb_array"),
                         str(tmp_path), save_trajectory=False, save_video=True, video_fps=10, max_steps_per_video=40)
-    env = CPUGymWrapper(env)
+    env = FlatObservations(CPUGymWrapper(env))
     rollout = touching_rollout(env, 0, 40)
     env.close()
     videos = list(tmp_path.glob("*.mp4"))
@@ -33,7 +34,7 @@ def test_record_episode_writes_a_video_that_shows_readings(tmp_path):
 
 
 def test_readings_png_is_written_and_not_blank(tmp_path):
-    env = CPUGymWrapper(gym.make("TactileRecognize-v0", object_ids=["006_mustard_bottle"]))
+    env = make_env(object_ids=["006_mustard_bottle"])
     obs, info = touching_rollout(env, 1, 80)[-1]
     base = env.unwrapped
     n = int(obs["num_readings"])

@@ -14,7 +14,7 @@ def test_async_vector_env_steps_and_autoresets_on_the_same_step():
     envs = make_vec_env(2, object_ids=["025_mug", "024_bowl"], max_episode_steps=5)
     obs, info = envs.reset(seed=[0, 1])
     assert obs["readings"].shape == (2, 512, 6)
-    assert set(info["object_name"]) <= {"025_mug", "024_bowl"}
+    assert set(info["object_id"]) <= {0, 1}
     for step in range(5):
         obs, _, terminated, truncated, info = envs.step(np.array([5, 5]))
     assert truncated.all() and not terminated.any()

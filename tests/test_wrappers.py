@@ -1,4 +1,4 @@
-"""The env in the RL libraries people use: stable-baselines3's env checker and PPO take it as it comes."""
+"""The env in the RL libraries people use: stable-baselines3's env checker and PPO take it."""
 from __future__ import annotations
 
 import gymnasium as gym
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import requires_objects
-from tandem3d_ms.wrappers import ArrayObservations, make_sb3_env
+from tandem3d_ms.wrappers import ArrayObservations, FlatObservations, make_sb3_env
 
 sb3 = pytest.importorskip("stable_baselines3")  # in the [test] extra
 
@@ -25,11 +25,30 @@ def test_stable_baselines3_checks_and_trains_on_the_env():
             break
     base = env.unwrapped
     assert obs["num_readings"][0] == min(base.num_readings, base.max_readings) and obs["steps"][0] == base.counts["steps"]
-    model = sb3.PPO("MultiInputPolicy", env, n_steps=32, batch_size=16, n_epochs=1, seed=0)
-    model.learn(64)
+    model = sb3.PPO("MultiInputPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0)
+    model.learn(256)
     action, _ = model.predict(env.reset(seed=4)[0], deterministic=True)
     assert env.action_space.contains(int(action))
     env.close()
+
+
+@requires_objects
+def test_stable_baselines3_takes_the_state_vector_as_maniskill_gives_it():
+    """obs_mode="state": ManiSkill flattens the agent and extra parts; SB3's MlpPolicy takes it unwrapped."""
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+    from stable_baselines3.common.env_checker import check_env
+
+    env = CPUGymWrapper(gym.make("TactileRecognize-v0", obs_mode="state", max_episode_steps=20,
+                                 object_ids=["025_mug"]))
+    check_env(env, warn=False)
+    model = sb3.PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=1, seed=0)
+    model.learn(256)
+    env.close()
+
+
+def test_flat_observations_refuses_what_it_cannot_wrap():
+    with pytest.raises(TypeError, match="FlatObservations wraps"):
+        FlatObservations(gym.make("CartPole-v1"))
 
 
 def test_array_observations_refuses_what_it_cannot_wrap():
