@@ -59,6 +59,9 @@ def load_object_set(name: str = "ycb10") -> tuple[str, ...]:
     return tuple(json.loads(path.read_text())["objects"])
 
 
+MAX_OBJECT_EXTENT = 1.0  # metres: larger meshes are taken to be in millimetres
+MIN_OBJECT_EXTENT = 0.01
+BASE_TOLERANCE = 0.002  # metres the lowest vertex may sit off z = 0
 YCB10 = load_object_set("ycb10")
 
 
@@ -76,10 +79,38 @@ class ObjectAsset:
 
     @cached_property
     def surface(self) -> trimesh.Trimesh:
-        mesh = trimesh.load(self.mesh_file, force="mesh", process=False)
+        try:
+            mesh = trimesh.load(self.mesh_file, force="mesh", process=False)
+        except Exception as error:  # trimesh raises many kinds on a bad file
+            raise ValueError(f"object {self.name!r}: cannot read a triangle mesh from {self.mesh_file} "
+                             f"({type(error).__name__}: {error}); expected an .obj/.ply/.stl mesh") from None
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise ValueError(f"object {self.name!r}: {self.mesh_file} holds no triangles; expected a mesh")
         mesh.apply_scale(self.scale)
         mesh.apply_translation(self.offset)
         return mesh
+
+    def check(self, closed: bool = True) -> None:
+        """Refuse a mesh the env cannot use, naming the cause: wrong units, no closed surface (with
+        `closed`), normals pointing inwards, a base off z = 0."""
+        mesh, where = self.surface, f"object {self.name!r} ({self.mesh_file})"
+        extent = float(mesh.extents.max())
+        if extent > MAX_OBJECT_EXTENT:
+            raise ValueError(f"{where} is {extent:.3g} units across: it looks like millimetres; expected metres "
+                             f"(at most {MAX_OBJECT_EXTENT} m)")
+        if extent < MIN_OBJECT_EXTENT:
+            raise ValueError(f"{where} is {extent:.3g} m across: too small for the finger; expected at least "
+                             f"{MIN_OBJECT_EXTENT} m")
+        if closed and not mesh.is_watertight:
+            raise ValueError(f"{where} is not watertight (holes or open edges); expected a closed surface, "
+                             "which inside/outside tests and contact normals need")
+        if closed and mesh.volume < 0:
+            raise ValueError(f"{where} has its normals pointing inwards (negative volume); expected outward "
+                             "normals: flip its faces")
+        base = float(mesh.bounds[0, 2])
+        if abs(base) > BASE_TOLERANCE:
+            raise ValueError(f"{where} has its base at z = {base:.4f} m; expected it upright with its base at "
+                             "z = 0 (translate the mesh)")
 
     @property
     def height(self) -> float:
@@ -131,9 +162,20 @@ def decompose(mesh_file: Path, params: dict | None = None) -> list[str]:
     folder = cache_dir() / "coacd" / f"{mesh_file.parent.name}-{key}"
     manifest = folder / "parts.json"
     if manifest.is_file():
-        names = json.loads(manifest.read_text())["parts"]
+        corrupt = f"the convex-decomposition cache {folder} is corrupt ({{}}); remove that folder to redo it"
+        try:
+            names = json.loads(manifest.read_text())["parts"]
+        except (ValueError, KeyError, TypeError) as error:
+            raise ValueError(corrupt.format(f"{manifest.name}: {type(error).__name__}")) from None
         files = [str(folder / n) for n in names]
         if all(Path(f).is_file() for f in files):
+            for f in files:
+                try:
+                    part = trimesh.load(f, force="mesh", process=False)
+                except Exception as error:  # trimesh raises many kinds on a bad file
+                    raise ValueError(corrupt.format(f"{Path(f).name}: {type(error).__name__}")) from None
+                if not isinstance(part, trimesh.Trimesh) or len(part.faces) < 4:
+                    raise ValueError(corrupt.format(f"{Path(f).name} holds no convex part"))
             return files
     coacd.set_log_level("error")
     mesh = trimesh.load(mesh_file, force="mesh", process=False)

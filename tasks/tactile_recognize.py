@@ -190,8 +190,11 @@ class TactileRecognizeEnv(BaseEnv):
         self.collision = collision
         if int(max_readings) < 1:
             raise ValueError(f"max_readings={max_readings!r}; expected a positive integer")
+        if isinstance(object_ids, str):  # one id, not its letters
+            object_ids = (object_ids,)
         self.object_assets = resolve_objects(tuple(object_ids), object_dir)
         for asset in self.object_assets:
+            asset.check(closed=asset.convex_file is None)  # ManiSkill's download: its visual mesh is the surface
             if asset.height > MAX_OBJECT_HEIGHT:
                 raise ValueError(f"object {asset.name!r} is {asset.height:.3f} m tall; the finger starts at "
                                  f"{START_QPOS[2]:.2f} m over a table that rises up to {TABLE_SHIFT} m: expected "

@@ -141,3 +141,74 @@ def test_a_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_path):
     assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["cell.json"]
     atomic_write_bytes(target, b"new")
     assert target.read_bytes() == b"new" and len(list(tmp_path.iterdir())) == 1
+
+
+def _write(root: Path, name: str, mesh: trimesh.Trimesh | bytes) -> str:
+    (root / name).mkdir(parents=True)
+    data = mesh if isinstance(mesh, bytes) else mesh.export(file_type="obj").encode()
+    (root / name / "collision.obj").write_bytes(data)
+    return name
+
+
+def _box(extents=(0.06, 0.06, 0.1)) -> trimesh.Trimesh:
+    box = trimesh.creation.box(extents)
+    box.apply_translation([0, 0, extents[2] / 2])  # base at z = 0
+    return box
+
+
+def _open_top() -> trimesh.Trimesh:
+    box = _box()
+    keep = box.face_normals[:, 2] < 0.5  # drop the top's two triangles
+    return trimesh.Trimesh(box.vertices, box.faces[keep], process=False)
+
+
+def _inverted() -> trimesh.Trimesh:
+    box = _box()
+    return trimesh.Trimesh(box.vertices, box.faces[:, ::-1], process=False)
+
+
+def _offset() -> trimesh.Trimesh:
+    box = _box()
+    box.apply_translation([0, 0, 0.03])
+    return box
+
+
+@pytest.mark.parametrize("mesh, expected", [
+    (_box((60.0, 60.0, 100.0)), "looks like millimetres"),
+    (_box((0.004, 0.004, 0.006)), "too small"),
+    (_open_top(), "not watertight"),
+    (_inverted(), "normals pointing inwards"),
+    (_offset(), "base at z = 0.0300"),
+    (_box((0.2, 0.2, 0.9)), "tall"),
+    (b"", "cannot read a triangle mesh|holds no triangles"),
+    (bytes(range(256)) * 8, "cannot read a triangle mesh|holds no triangles"),
+])
+def test_a_bad_mesh_is_refused_naming_the_cause(tmp_path, mesh, expected):
+    import gymnasium as gym
+
+    name = _write(tmp_path, "thing", mesh)
+    with pytest.raises(ValueError, match=expected) as error:
+        gym.make("TactileRecognize-v0", object_ids=[name], object_dir=str(tmp_path))
+    assert "'thing'" in str(error.value)
+
+
+def test_a_good_mesh_of_ones_own_passes_the_checks_and_one_id_is_one_object(tmp_path):
+    import gymnasium as gym
+
+    _write(tmp_path, "thing", _box())
+    env = gym.make("TactileRecognize-v0", object_ids="thing", object_dir=str(tmp_path))  # a str: one id
+    assert env.unwrapped.object_names == ("thing",)
+    env.close()
+
+
+def test_a_corrupt_decomposition_cache_names_the_folder_to_remove(tmp_path, monkeypatch):
+    monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
+    _write(tmp_path / "objects", "thing", _box())
+    source = tmp_path / "objects" / "thing" / "collision.obj"
+    files = decompose(source)
+    Path(files[0]).write_bytes(b"v 0 0 0\n")  # a part cut short
+    with pytest.raises(ValueError, match=r"cache .* is corrupt \(part_000.obj holds no convex part\); remove"):
+        decompose(source)
+    (Path(files[0]).parent / "parts.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"is corrupt \(parts.json: JSONDecodeError\); remove that folder"):
+        decompose(source)
