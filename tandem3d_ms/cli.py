@@ -136,6 +136,9 @@ class Eval:
     seed: int = 0
     json: Optional[Path] = None
     """write the summary here"""
+    plots: Optional[Path] = None
+    """write pictures into this folder: success within k actions and k readings, the discriminator's
+    reliability, the confusion matrix"""
     num_envs: Optional[int] = None
     """worker processes (default: one per core)"""
     contact_prob: Optional[float] = None
@@ -193,8 +196,10 @@ def run_eval(args: Eval) -> dict:
     summary = evaluate(_shipped(args.checkpoint, args.noise), noise=args.noise, episodes=args.episodes, seed=args.seed,
                        num_envs=args.num_envs, object_dir=args.object_dir, greedy=args.greedy,
                        recovery_after=args.recovery_after, max_episode_steps=args.max_episode_steps,
-                       backend=args.backend, address=args.address, **extra)
+                       backend=args.backend, address=args.address, plots=args.plots, **extra)
     print_summary(summary)
+    for path in summary.get("plots", []):
+        print(f"wrote {path}")
     if args.json is not None:
         print(f"wrote {write_json(summary, args.json)}")
     return summary
@@ -220,19 +225,25 @@ def render(args: Render) -> list[Path]:
     for episode in range(args.episodes):
         obs, info = env.reset(seed=args.seed + episode)
         act = runner.explorer(args.seed + episode)
-        frames = []
-        for step in range(args.max_steps):
-            frame = np.ascontiguousarray(env.render())
+        def frame(step: int, verdict: str = "") -> np.ndarray:
+            """The rendered scene with the truth, the current guess and the step written on it."""
+            image = np.ascontiguousarray(env.render())
             guess = base.object_names[info["prediction"]]
-            for line, text in enumerate([f"true: {base.object_name}", f"prediction: {guess} ({info['confidence']:.2f})",
+            for line, text in enumerate([f"true: {base.object_name}",
+                                         f"prediction: {guess} ({info['confidence']:.2f}){verdict}",
                                          f"step {step}, readings {int(obs['num_readings'])}"]):
-                cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (20, 20, 20), 2)
-                cv2.putText(frame, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
-            frames.append(frame)
+                cv2.putText(image, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (20, 20, 20), 2)
+                cv2.putText(image, text, (8, 22 + 22 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
+            return image
+
+        frames, ended = [], False
+        for step in range(args.max_steps):
+            frames.append(frame(step))
             obs, _, terminated, truncated, info = env.step(act(obs))
-            if terminated or truncated:
+            ended = terminated or truncated  # not cut short by --max-steps
+            if ended:
                 break
-        frames.append(np.ascontiguousarray(env.render()))
+        frames.append(frame(int(info["count_steps"]), (", correct" if info["success"] else ", wrong") if ended else ""))
         name = f"episode_{episode:03d}_{base.object_name}"
         video = args.out / f"{name}.mp4"
         with atomic_path(video) as tmp:

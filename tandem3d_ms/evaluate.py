@@ -63,14 +63,16 @@ def summarise(episodes: list[dict], object_names=YCB10) -> dict:
 def evaluate(checkpoint: str | Path, noise: str = "low", episodes: int = 1000, seed: int = 0,
              num_envs: int | None = None, threshold: float | None = None, object_dir: str | None = None,
              max_episode_steps: int = 2000, greedy: bool | None = None, recovery_after: int | None = None,
-             progress: bool = True, backend: str = "process", address: str | None = None, **noise_kwargs) -> dict:
-    """A TANDEM3D checkpoint (explorer + discriminator) over `episodes` recognition episodes."""
+             progress: bool = True, backend: str = "process", address: str | None = None,
+             plots: str | Path | None = None, **noise_kwargs) -> dict:
+    """A TANDEM3D checkpoint (explorer + discriminator) over `episodes` recognition episodes; with `plots`,
+    ``viz.save_eval_plots`` writes its pictures into that folder."""
     from tandem3d_ms.methods import evaluate_method
 
     return evaluate_method("tandem3d", noise, episodes, seed, num_envs, checkpoint=checkpoint, threshold=threshold,
                            object_dir=object_dir, max_episode_steps=max_episode_steps, greedy=greedy,
                            recovery_after=recovery_after, progress=progress, backend=backend, address=address,
-                           **noise_kwargs)
+                           plots=plots, **noise_kwargs)
 
 
 def table_row(summary: dict) -> str:

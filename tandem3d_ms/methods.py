@@ -32,6 +32,7 @@ from tandem3d_ms.assets import ASSET_DIR
 from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch
 
 CHECKPOINT_DIR = ASSET_DIR / "checkpoints"  # inside the installed package (package data), editable or not
+MAX_BELIEFS = 32  # readings per episode whose confidence an evaluation records (for its reliability plot)
 
 
 @dataclass(frozen=True)
@@ -184,23 +185,31 @@ class EpisodeRunner:
 
         return act
 
-    def play(self, seed: int) -> tuple[dict, bool, dict]:
+    def play(self, seed: int, beliefs: list | None = None) -> tuple[dict, bool, dict]:
         """One episode to its end: the last observation, whether the method's own decision ended it
-        (terminated, not truncated), and the last info."""
+        (terminated, not truncated), and the last info.  With `beliefs`, [readings, confidence, right]
+        after each of the first MAX_BELIEFS readings is appended to it."""
         obs, _ = self.env.reset(seed=seed)
         act = self.explorer(seed)
+        count = 0
         while True:
             obs, _, terminated, truncated, info = self.env.step(act(obs))
+            if beliefs is not None and int(obs["num_readings"]) != count and len(beliefs) < MAX_BELIEFS:
+                count = int(obs["num_readings"])
+                beliefs.append([count, round(float(info["confidence"]), 3),
+                                int(int(info["prediction"]) == int(info["object_id"]))])
             if terminated or truncated:
                 return obs, bool(terminated), info
 
     def run(self, seed: int) -> dict:
         """One episode: object_id, prediction, success, terminated (by the method's own decision), actions,
-        points."""
-        _, terminated, info = self.play(seed)
+        points, and beliefs (the discriminator's confidence after each reading, and whether its guess was
+        right then: ``play``)."""
+        beliefs = []
+        _, terminated, info = self.play(seed, beliefs)
         return dict(seed=seed, object_id=int(info["object_id"]), prediction=int(info["prediction"]),
                     success=bool(info["success"]), terminated=terminated, actions=int(info["count_steps"]),
-                    points=int(info["num_readings"]))
+                    points=int(info["num_readings"]), beliefs=beliefs)
 
 
 _RUNNER: EpisodeRunner | None = None  # the worker process's runner, built by its first episode
@@ -387,17 +396,18 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
 
 def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed: int = 0,
                     num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None,
-                    backend: str = "process", address: str | None = None, **spec_kwargs) -> dict:
+                    backend: str = "process", address: str | None = None, plots: str | Path | None = None,
+                    **spec_kwargs) -> dict:
     """Table I numbers of one method under one noise (``evaluate_spec``), `spec_kwargs` going to
     ``method_spec`` (checkpoint, checkpoint_dir, threshold, object_dir, max_episode_steps, greedy,
     recovery_after, noise overrides)."""
     run_spec, path = method_spec(method, noise, **spec_kwargs)
-    return evaluate_spec(run_spec, path, episodes, seed, num_envs, progress, journal, backend, address)
+    return evaluate_spec(run_spec, path, episodes, seed, num_envs, progress, journal, backend, address, plots)
 
 
 def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000, seed: int = 0,
                   num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None,
-                  backend: str = "process", address: str | None = None) -> dict:
+                  backend: str = "process", address: str | None = None, plots: str | Path | None = None) -> dict:
     """``evaluate.summarise``'s dict of `run_spec`'s episodes (`path`: its checkpoint, from ``method_spec``),
     plus the method, settings and the key of what it ran (``spec_key``), over the episodes with seeds
     seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per core; the numbers do not
@@ -418,4 +428,8 @@ def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000
                    recovery_unstick=run_spec.recovery_unstick,
                    recovery_new_point=run_spec.recovery_new_point, spec_key=spec_key(run_spec),
                    **noise_kwargs)
+    if plots is not None:
+        from tandem3d_ms.viz import save_eval_plots
+
+        summary["plots"] = [str(p) for p in save_eval_plots(results, summary, plots)]
     return summary

@@ -4,7 +4,7 @@ After every step the discriminator reads the cloud of readings; once its confide
 (0.98 in the paper) the episode terminates with its prediction.  The explorer's reward is 1 when the
 discriminator terminates the episode, 0 otherwise (paper, Method C).  At truncation (2,000 steps) the
 last prediction is compared with the object as well.  ``info`` gains ``prediction``, ``confidence`` and,
-at the end of an episode, ``success`` (prediction == object).
+at the end of an episode, ``success`` (prediction == object; before that, the env's own False).
 """
 from __future__ import annotations
 
