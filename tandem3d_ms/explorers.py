@@ -1,6 +1,7 @@
 """Scripted explorers: policies that need no training, for demos, benchmarks and as baselines.
 
-An explorer maps the env's observation dict (unbatched, as ``CPUGymWrapper`` returns it) to an action.
+An explorer maps the env's observation dict (unbatched and flat, as ``wrappers.make_cpu_env`` gives it) to
+an action.
 """
 from __future__ import annotations
 
@@ -259,6 +260,28 @@ class NotGoBackExplorer:
 
 
 EXPLORERS["not-go-back"] = NotGoBackExplorer
+
+
+class InitialContact:
+    """`explorer` after an initial contact: the finger first goes straight down at the workspace centre
+    until its first reading (the paper's setup places the object so that "the robot can make initial
+    contact" there), or until a move down no longer lowers it; then `explorer` moves it."""
+
+    def __init__(self, explorer):
+        self.explorer = explorer
+        self._last_z: float | None = None
+        self._descending = True
+
+    def reset(self) -> None:
+        self.explorer.reset()
+        self._last_z, self._descending = None, True
+
+    def act(self, obs: dict) -> int:
+        z = float(np.asarray(obs["tip_pos"])[2])
+        stuck = self._last_z is not None and z > self._last_z - 1e-4
+        self._descending = self._descending and int(obs["num_readings"]) == 0 and not stuck
+        self._last_z = z
+        return DOWN if self._descending else self.explorer.act(obs)
 
 
 def _entropy(probs: np.ndarray) -> np.ndarray:

@@ -20,6 +20,7 @@ TANDEM3D shipped with before its discriminator was fine-tuned, and ICP does not 
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -102,6 +103,8 @@ class EpisodeSpec:
     recovery_new_point: bool = False
     """the recovery counts its steps from the newest new point, not the newest reading
     (``explorers.recovery_action``)"""
+    initial_contact: bool = False
+    """a scripted explorer starts by going down at the centre to its first reading (``explorers.InitialContact``)"""
 
 
 def episode_spec(method: str, checkpoint: str | Path | None, data: dict, threshold: float | None = None,
@@ -161,12 +164,13 @@ class EpisodeRunner:
 
     def explorer(self, seed: int):
         """The method's explorer for one episode: observation (unbatched) -> action."""
-        from tandem3d_ms.explorers import EXPLORERS, recovery_action
+        from tandem3d_ms.explorers import EXPLORERS, InitialContact, recovery_action
 
         if self.network is None:
             name = METHODS[self.spec.method].explorer
             kwargs = dict(discriminator=self.discriminator, max_points=self.spec.max_points) if name == "info-gain" else {}
-            return EXPLORERS[name](seed=seed, **kwargs).act
+            explorer = EXPLORERS[name](seed=seed, **kwargs)
+            return (InitialContact(explorer) if self.spec.initial_contact else explorer).act
         generator = torch.Generator().manual_seed(seed)
 
         def act(obs: dict) -> int:
@@ -243,6 +247,8 @@ def spec_key(spec: EpisodeSpec) -> str:
         fields += ("unstick",)
     if spec.recovery_new_point:  # likewise
         fields += ("new_point",)
+    if spec.initial_contact:  # likewise
+        fields += ("initial_contact",)
     spec_text = repr(fields)
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 
@@ -366,9 +372,11 @@ def _ray_episodes(spec: EpisodeSpec, seeds: list[int], num_workers: int, address
 def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None = None,
                 checkpoint_dir: str | Path | None = None, threshold: float | None = None,
                 object_dir: str | None = None, max_episode_steps: int = 2000, greedy: bool | None = None,
-                recovery_after: int | None = None, **noise_kwargs) -> tuple[EpisodeSpec, Path | None]:
+                recovery_after: int | None = None, initial_contact: bool = False, **noise_kwargs
+                ) -> tuple[EpisodeSpec, Path | None]:
     """The spec that runs `method` under `noise`, and its checkpoint (the given one, else the shipped one);
-    the checkpoint is loaded here, so that a bad one is refused before any worker starts."""
+    the checkpoint is loaded here, so that a bad one is refused before any worker starts.  With
+    `initial_contact` a scripted explorer starts with ``explorers.InitialContact``."""
     from tandem3d_ms.checkpoint import CheckpointError, load_checkpoint
     from tandem3d_ms.evaluate import discriminator_of, load_agent
 
@@ -391,6 +399,11 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
         noise_kwargs = dict(noise_kwargs, object_ids=tuple(data["object_ids"]))
     run_spec = episode_spec(method, path, data, threshold, greedy, recovery_after, noise=noise,
                             object_dir=object_dir, max_episode_steps=max_episode_steps, **noise_kwargs)
+    if initial_contact:
+        if spec.explorer == "network":
+            raise ValueError(f"initial_contact=True with method={method!r}; expected a scripted explorer "
+                             "(a network explorer makes its own first contact)")
+        run_spec = dataclasses.replace(run_spec, initial_contact=True)
     return run_spec, path
 
 
@@ -426,7 +439,8 @@ def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000
                    noise=env_kwargs["noise"], seed=seed, num_envs=num_envs, threshold=run_spec.threshold,
                    greedy=run_spec.greedy, recovery_after=run_spec.recovery_after,
                    recovery_unstick=run_spec.recovery_unstick,
-                   recovery_new_point=run_spec.recovery_new_point, spec_key=spec_key(run_spec),
+                   recovery_new_point=run_spec.recovery_new_point, initial_contact=run_spec.initial_contact,
+                   spec_key=spec_key(run_spec),
                    **noise_kwargs)
     if plots is not None:
         from tandem3d_ms.viz import save_eval_plots

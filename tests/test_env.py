@@ -454,13 +454,16 @@ def test_the_table_is_the_floor_of_the_workspace(env):
         assert base.finger_pos[2] < 0.0 and 0.0 <= base.finger_pos[2] - base.table_shift < 0.0025
 
 
-def test_a_saved_state_replays_the_same_readings_poses_and_steps():
+@pytest.mark.parametrize("noise", ["none", "low", "high", "training levels"])
+def test_a_saved_state_replays_the_same_readings_poses_and_steps(noise):
     """get_state_dict / set_state_dict (and the flat get_state / set_state) bring an episode back: the same
     moves then give the same readings, poses and step counts, noise and its randomness included, also
-    after a reset to another seed and object in between."""
+    after a reset to another seed and object in between; under every noise preset, and with the training
+    noise levels (an episode's own raised level)."""
     from tandem3d_ms.explorers import TouchSeekingExplorer
 
-    env = make_env(noise="high")
+    env = make_env(noise="low", noise_levels=(1.0, 0.024, 0.01)) if noise == "training levels" else \
+        make_env(noise=noise)
     base = env.unwrapped
     explorer = TouchSeekingExplorer(seed=5)
     obs, _ = env.reset(seed=5, options={"object_name": "006_mustard_bottle"})

@@ -214,3 +214,32 @@ def test_ppo_icp_moves_with_the_shipped_tandem3d_explorer(noise):
     assert all(torch.equal(ours["explorer"][k], tandem3d["explorer"][k]) for k in tandem3d["explorer"])
     for key in ("greedy", "recovery_after", "max_points", "explorer_recency", "explorer_counters"):
         assert ours[key] == tandem3d[key], key
+
+
+@requires_objects
+def test_initial_contact_goes_down_to_the_first_reading_then_hands_over(tmp_path):
+    """The paper's setup: the finger first makes its initial contact at the centre. The spec says so in its
+    key (a table cell run without it is another cell), and a network explorer, which makes its own
+    contact, refuses it."""
+    from tandem3d_ms.explorers import DOWN, InitialContact, NotGoBackExplorer
+    from tandem3d_ms.methods import method_spec, spec_key
+    from tandem3d_ms.wrappers import make_cpu_env
+
+    env = make_cpu_env(object_ids=["025_mug"])
+    obs, _ = env.reset(seed=4)
+    explorer, moves = InitialContact(NotGoBackExplorer(seed=0)), []
+    while int(obs["num_readings"]) == 0:
+        moves.append(explorer.act(obs))
+        obs, *_ = env.step(moves[-1])
+    assert set(moves) == {DOWN} and len(moves) > 10  # straight down from 0.30 m onto the mug
+    after = [explorer.act(obs)]
+    for _ in range(30):
+        obs, *_ = env.step(after[-1])
+        after.append(explorer.act(obs))
+    assert len(set(after)) > 2  # Not-go-back's own moves from there
+    env.close()
+    plain, _ = method_spec("not-go-back")
+    touching, _ = method_spec("not-go-back", initial_contact=True)
+    assert touching.initial_contact and spec_key(plain) != spec_key(touching)
+    with pytest.raises(ValueError, match="initial_contact=True with method='tandem3d'"):
+        method_spec("tandem3d", initial_contact=True)
