@@ -373,6 +373,9 @@ class Table:
     """where episodes run: worker processes here, or Ray tasks (pip install 'tandem3d-ms[ray]')"""
     address: Optional[str] = None
     """with --backend ray: a running Ray cluster to join ('auto', or ray://host:10001); default: a local Ray"""
+    initial_contact: bool = False
+    """random-walk, not-go-back and info-gain first go down at the centre to their first reading, as the
+    paper's setup makes initial contact (their cells are then other cells: the spec says so)"""
 
 
 @dataclass
@@ -404,7 +407,7 @@ def table(args: Table) -> dict:
     return make_table(list(args.methods), list(args.noises), args.episodes, args.seed, args.out,
                       num_envs=args.num_envs, checkpoint_dir=args.checkpoint_dir,
                       max_episode_steps=args.max_episode_steps, object_dir=args.object_dir, backend=args.backend,
-                      address=args.address)
+                      address=args.address, initial_contact=args.initial_contact)
 
 
 def run_noise_sweep(args: NoiseSweep) -> dict:

@@ -105,11 +105,15 @@ def table_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+INITIAL_CONTACT_METHODS = ("random-walk", "not-go-back", "info-gain")  # scripted explorers that never seek the object
+
+
 def make_table(methods: list[str], noises: list[str], episodes: int, seed: int = 0,
-               out: str | Path = "results", **kwargs) -> dict:
+               out: str | Path = "results", initial_contact: bool = False, **kwargs) -> dict:
     """Evaluate the (method, noise) cells asked for (cells in <out>/table1_cells, kept when done), then write
     <out>/table1.json and <out>/table1.md with every finished cell there, in Table I order, so that cells
-    may be run with different budgets (each row says its episodes)."""
+    may be run with different budgets (each row says its episodes).  With `initial_contact` the
+    INITIAL_CONTACT_METHODS start by going down to their first reading (``explorers.InitialContact``)."""
     for method in methods:
         if method not in METHODS:
             raise ValueError(f"method={method!r}; expected one of {list(METHODS)}")
@@ -120,7 +124,8 @@ def make_table(methods: list[str], noises: list[str], episodes: int, seed: int =
     cells = out / "table1_cells"
     for method in methods:
         for noise in noises:
-            run_cell(cells / f"{method}_{noise}.json", method, noise, episodes, seed, **kwargs)
+            start = dict(initial_contact=True) if initial_contact and method in INITIAL_CONTACT_METHODS else {}
+            run_cell(cells / f"{method}_{noise}.json", method, noise, episodes, seed, **start, **kwargs)
     rows = []
     for method in METHODS:
         for noise in ("low", "high"):
