@@ -286,8 +286,8 @@ class TactileRecognizeEnv(BaseEnv):
         return super().reset(seed=seed, options=options)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        # ManiSkill's episode RNG is re-seeded by reset(seed=...) and runs on across unseeded resets, so
-        # seeds reproduce episodes and autoresets still differ; a Generator drawn from it serves this episode.
+        # Every reset is seeded (``reset`` draws a seed for an unseeded one), so a seed reproduces its
+        # episode and autoresets still differ; a Generator drawn from ManiSkill's episode RNG serves it.
         self._rng = np.random.default_rng(int(self._batched_episode_rng[0].randint(2**31)))
         self.object_id = self._choose_object(options)
         self.object_name = self.object_names[self.object_id]
