@@ -172,6 +172,9 @@ class TactileRecognizeEnv(BaseEnv):
     def __init__(self, *args, robot_uids="disco_finger", object_ids=YCB10, object_dir=None, noise="none",
                  contact_prob=None, localization_mean=None, max_readings=512, path_check="fast", collision="mesh",
                  noise_levels=None, **kwargs):
+        if robot_uids != "disco_finger":
+            raise ValueError(f"robot_uids={robot_uids!r}; expected 'disco_finger' (the task is built around the "
+                             "DISCO finger's sensing surface)")
         if kwargs.setdefault("num_envs", 1) != 1:
             raise ValueError(f"num_envs={kwargs['num_envs']}; TactileRecognize-v0 runs one env per process on the "
                              "PhysX CPU backend (GPU PhysX reports no contact points): vectorise with "

@@ -348,6 +348,8 @@ def test_bad_kwargs_are_refused(tmp_path):
         gym.make("TactileRecognize-v0", num_envs=4)
     with pytest.raises(ValueError, match="collision"):
         gym.make("TactileRecognize-v0", collision="voxels")
+    with pytest.raises(ValueError, match="robot_uids='panda'; expected 'disco_finger'"):
+        gym.make("TactileRecognize-v0", robot_uids="panda")
 
 
 def test_mount_and_table_block_without_a_reading(env):
