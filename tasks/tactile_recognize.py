@@ -63,6 +63,7 @@ FINGER_CONTACT_OFFSET = 0.02  # PhysX reports contacts (with their separation) w
 OBJECT_CONTACT_OFFSET = 0.001
 BACKFACE_SEPARATION = -SUBSTEP_DISPLACEMENT
 PHANTOM_DISTANCE = 5e-3  # a deep contact whose point lies farther than this outside the true surface is ignored
+CONVEX_READING_TOLERANCE = 4e-3  # collision="convex": a touch whose reading lies farther from the true surface is none
 SEPARATION_MARGIN = 3e-3  # slack for PhysX separations: near mesh edges they run up to ~2.5 mm high
 TABLE_SHIFT = 0.02  # the table (and the object on it) moves in height by U(-2, 2) cm
 START_CLEARANCE = 0.01  # the finger starts at least this far above the tallest object on the highest table
@@ -218,9 +219,11 @@ class TactileRecognizeEnv(BaseEnv):
     @property
     def _default_sim_config(self):
         # No dynamics that matter are integrated: PhysX steps only to generate contacts for teleported poses.
-        # PCM is off: its persistent manifolds carry stale separations across teleports of a centimetre.
+        # PCM (persistent contact manifolds) is on for the triangle mesh, as the shipped checkpoints were
+        # trained; with convex parts it is off: its manifolds let the finger slip past a rim it teleports
+        # onto and end inside the part with no reading (2 of 30 presses on a cylinder's rim; 0 without).
         return SimConfig(sim_freq=100, control_freq=100,
-                         scene_config=SceneConfig(gravity=np.zeros(3), enable_pcm=True))
+                         scene_config=SceneConfig(gravity=np.zeros(3), enable_pcm=self.collision == "mesh"))
 
     @property
     def _default_sensor_configs(self):
@@ -497,13 +500,17 @@ class TactileRecognizeEnv(BaseEnv):
         good).  The point of a real under-reported penetration lies inside the object or on its surface."""
         if other is not self._object_entities[self.object_id]:
             return False
+        return self._surface_distance(position) < -PHANTOM_DISTANCE
+
+    def _surface_distance(self, position: np.ndarray) -> float:
+        """Signed distance of a workspace point to the episode object's exact surface (trimesh: > 0 inside)."""
         pose = self.object_pose
-        local = Rotation.from_quat(pose[[4, 5, 6, 3]]).inv().apply(position - pose[:3])
+        local = Rotation.from_quat(pose[[4, 5, 6, 3]]).inv().apply(np.asarray(position) - pose[:3])
         query = self._surface_queries.get(self.object_id)
         if query is None:
             query = self._surface_queries[self.object_id] = trimesh.proximity.ProximityQuery(
                 self.object_assets[self.object_id].surface)
-        return float(query.signed_distance(local[None])[0]) < -PHANTOM_DISTANCE  # (trimesh: > 0 inside)
+        return float(query.signed_distance(local[None])[0])
 
     def _query(self, pos: np.ndarray, rot: np.ndarray):
         """Place the finger and let PhysX report contacts: (least separation, touch contact or None)."""
@@ -547,6 +554,10 @@ class TactileRecognizeEnv(BaseEnv):
         finger_point, normal = pos + rot @ surface_point, -(rot @ finger_normal)
         if other is self._table_entity:
             return best, ("table", finger_point, normal)
+        if self.collision == "convex" and abs(self._surface_distance(finger_point)) > CONVEX_READING_TOLERANCE:
+            # PhysX's convex contacts misjudge the separation at rims and edges (a touch reported 9 mm above
+            # a cylinder's top): the exact surface decides; the next sub-poses are checked one by one.
+            return TOUCH_SEPARATION + 1e-6, None
         kind = "object" if FINGER.is_sensing(surface_point) else "mount"
         return best, (kind, finger_point, normal)
 

@@ -212,3 +212,57 @@ def test_a_corrupt_decomposition_cache_names_the_folder_to_remove(tmp_path, monk
     (Path(files[0]).parent / "parts.json").write_text("{not json")
     with pytest.raises(ValueError, match=r"is corrupt \(parts.json: JSONDecodeError\); remove that folder"):
         decompose(source)
+
+
+def _press_over_rims(env, radius: float, presses: int):
+    """Straight-down presses just inside the rim (edge) of the episode's object, from above: each yields
+    (reading or None, the finger tip's deepest penetration of the exact mesh on the way, the mesh's query)."""
+    from tandem3d_ms.agents import FINGER
+    from tandem3d_ms.viz import object_mesh_in_workspace
+
+    base = env.unwrapped
+    out = []
+    for seed in range(presses):
+        obs, info = env.reset(seed=seed)
+        query = trimesh.proximity.ProximityQuery(object_mesh_in_workspace(base.object_assets[0].surface,
+                                                                          info["object_pose"]))
+        angle = np.random.default_rng(seed).uniform(0, 2 * np.pi)
+        target = info["object_pose"][:2] + (radius - 0.004) * np.array([np.cos(angle), np.sin(angle)])
+        for axis in (0, 1):
+            while abs(obs["tip_pos"][axis] - target[axis]) > 0.005:
+                obs, _, _, _, info = env.step(2 * axis + (0 if target[axis] > obs["tip_pos"][axis] else 1))
+        deepest, reading = -1.0, None
+        for _ in range(40):
+            obs, _, _, _, info = env.step(5)
+            centre = obs["tip_pos"] - FINGER.radius * obs["tip_axis"]  # the tip hemisphere's centre
+            deepest = max(deepest, FINGER.radius + float(query.signed_distance(centre[None])[0]))
+            if obs["new_reading"]:
+                reading = obs["readings"][int(obs["num_readings"]) - 1]
+                break
+            if info["blocked"]:
+                break
+        out.append((reading, deepest, query))
+    return out
+
+
+@pytest.mark.parametrize("shape", ["cylinder-8", "cylinder-64", "box"])
+def test_convex_readings_lie_on_the_true_surface_and_the_finger_does_not_sink(tmp_path, monkeypatch, shape):
+    import gymnasium as gym  # noqa: F401
+
+    monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
+    if shape == "box":
+        mesh, radius = _box((0.05, 0.05, 0.1)), 0.025
+    else:
+        radius = 0.02 if shape == "cylinder-8" else 0.04
+        mesh = trimesh.creation.cylinder(radius=radius, height=0.1, sections=int(shape.split("-")[1]))
+        mesh.apply_translation([0, 0, 0.05])
+    _write(tmp_path / "objects", "thing", mesh)
+    env = make_env(object_ids=["thing"], object_dir=str(tmp_path / "objects"), collision="convex")
+    presses = _press_over_rims(env, radius, 15)
+    env.close()
+    readings = [r for r, _, _ in presses if r is not None]
+    assert len(readings) >= 12
+    for reading, deepest, query in presses:
+        assert deepest < 0.003  # the tip never more than 3 mm into the true surface
+        if reading is not None:
+            assert abs(float(query.signed_distance(reading[None, :3])[0])) < 0.004
