@@ -59,6 +59,7 @@ def test_maniskill_layout_is_recentred_into_the_canonical_frame(maniskill_layout
         assert np.linalg.norm(residual[0]) < 1e-3
 
 
+@pytest.mark.slow
 def test_maniskill_layout_env_gives_readings_on_the_surface(maniskill_layout, monkeypatch):
     monkeypatch.delenv(OBJECT_DIR_ENV, raising=False)
     monkeypatch.setenv("MS_ASSET_DIR", str(maniskill_layout))
@@ -98,6 +99,7 @@ def test_object_sets_are_defined_in_assets():
         load_object_set("ycb11")
 
 
+@pytest.mark.slow
 def test_coacd_runs_once_and_is_cached_outside_the_source(tmp_path, monkeypatch):
     monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
     source = tmp_path / "objects" / "004_sugar_box"
@@ -120,6 +122,7 @@ def test_coacd_runs_once_and_is_cached_outside_the_source(tmp_path, monkeypatch)
     assert Path(other[0]).parent != Path(files[0]).parent
 
 
+@pytest.mark.slow
 def test_convex_collision_mode_runs(tmp_path, monkeypatch):
     monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
     env = make_env(object_ids=["004_sugar_box"], collision="convex")
@@ -201,6 +204,7 @@ def test_a_good_mesh_of_ones_own_passes_the_checks_and_one_id_is_one_object(tmp_
     env.close()
 
 
+@pytest.mark.slow
 def test_a_corrupt_decomposition_cache_names_the_folder_to_remove(tmp_path, monkeypatch):
     monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
     _write(tmp_path / "objects", "thing", _box())
@@ -245,6 +249,7 @@ def _press_over_rims(env, radius: float, presses: int):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", ["cylinder-8", "cylinder-64", "box"])
 def test_convex_readings_lie_on_the_true_surface_and_the_finger_does_not_sink(tmp_path, monkeypatch, shape):
     import gymnasium as gym  # noqa: F401

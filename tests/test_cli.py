@@ -11,6 +11,8 @@ from tandem3d_ms.methods import CHECKPOINT_DIR
 
 CLI = [sys.executable, "-c", "from tandem3d_ms.cli import main; main()"]
 
+pytestmark = pytest.mark.slow
+
 
 def run(*args, cwd):
     return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, timeout=120, cwd=cwd)

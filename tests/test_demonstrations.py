@@ -112,6 +112,7 @@ def test_the_recorder_refuses_an_unknown_explorer_and_bad_counts():
         record_demonstrations(1, steps=0)
 
 
+@pytest.mark.slow
 @requires_objects
 def test_demonstrations_move_as_the_expert_they_are_asked_for():
     """Demonstrations of the sliding expert (what the trainer's --no-expert-back-off records) replay as its
@@ -188,6 +189,7 @@ def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
         tilted()
 
 
+@pytest.mark.slow
 @requires_objects
 def test_recency_inputs_from_demonstrations_equal_the_envs():
     """The explorer's 8-d input (with each reading's recency) is the same whether built from a recorded

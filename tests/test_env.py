@@ -142,6 +142,7 @@ def test_move_out_of_the_workspace_is_refused(env):
     assert int(info["count_out_of_bounds"]) == 1
 
 
+@pytest.mark.slow
 def test_readings_lie_on_the_object_surface_with_its_normal(env):
     """Noise-free readings: within 2 mm of the mesh, normal along the mesh's local outward normal."""
     distances, face_angles, gradient_angles, count = [], [], [], 0
@@ -171,6 +172,7 @@ def test_readings_lie_on_the_object_surface_with_its_normal(env):
     assert np.median(gradient_angles) < 5.0 and gradient_angles.max() < 60.0  # never flipped
 
 
+@pytest.mark.slow
 def test_finger_never_penetrates(env):
     """After every step the finger's capsule is outside the mesh, by more than the touch distance."""
     axis_heights = np.linspace(FINGER.axis_low, FINGER.axis_high, 40)
@@ -227,6 +229,7 @@ def test_the_tip_separation_physx_reports_is_its_distance_to_the_mesh(env):
     assert max(errors) < 3e-4, f"PhysX's separation is off by up to {max(errors) * 1000:.2f} mm"
 
 
+@pytest.mark.slow
 def test_placement_covers_the_workspace_centre(env):
     yaws, heights, xs = [], [], []
     for seed in range(150):
@@ -304,6 +307,7 @@ def _fast_and_dense_rollouts() -> list:
     return out
 
 
+@pytest.mark.slow
 def test_fast_path_check_equals_dense_substepping():
     """Skipping provably free sub-poses changes nothing: same poses, contacts and readings on >= 3,000 moves.
     (Run in a fresh process: PhysX's contact points can depend on what the process simulated before.)"""

@@ -59,6 +59,7 @@ def test_farthest_point_sampling_takes_the_ratio_of_valid_points():
         assert len(set(chosen.tolist())) == len(chosen) and mask[b, chosen].all()
 
 
+@pytest.mark.slow
 @requires_objects
 def test_discriminator_learns_synthetic_touches_far_above_chance():
     from tandem3d_ms.noise import make_noise

@@ -2,6 +2,8 @@
 ManiSkill's replay tool replays it, and that tool runs through ``python -m tandem3d_ms.replay_trajectory``."""
 from __future__ import annotations
 
+import pytest
+
 import json
 import subprocess
 import sys
@@ -61,6 +63,7 @@ def test_a_recorded_trajectory_replays_to_the_same_readings(tmp_path):
     env.close()
 
 
+@pytest.mark.slow
 def test_maniskills_replay_tool_runs_on_the_env(tmp_path):
     _record(tmp_path)
     done = subprocess.run([sys.executable, "-m", "tandem3d_ms.replay_trajectory", "--traj-path",

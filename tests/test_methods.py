@@ -50,6 +50,7 @@ def _tiny_checkpoints(folder):
             save_checkpoint(folder / f"{spec.weights}_{noise}.pt", weights)
 
 
+@pytest.mark.slow
 @requires_objects
 def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tmp_path, capsys):
     from tandem3d_ms.table import make_table, noise_sweep
@@ -111,6 +112,7 @@ def test_a_missing_checkpoint_names_the_file(tmp_path):
         evaluate_method("greedy", "low", episodes=1)
 
 
+@pytest.mark.slow
 @requires_objects
 def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path, capsys):
     """Episodes run whole in worker processes; the same seeds give the same episodes with one worker or
@@ -148,6 +150,7 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path, capsy
         run_episodes(spec, 4, seed=5, num_workers=1, progress=False, journal=journal)
 
 
+@pytest.mark.slow
 @requires_objects
 def test_a_checkpoint_records_how_its_moves_are_picked_and_render_shows_eval_episodes(tmp_path):
     """`tandem3d export --greedy` records argmax moves; eval then uses them unless told otherwise, and render
@@ -166,6 +169,7 @@ def test_a_checkpoint_records_how_its_moves_are_picked_and_render_shows_eval_epi
     assert [p.suffix for p in written] == [".mp4", ".png"] and all(p.stat().st_size > 1000 for p in written)
 
 
+@pytest.mark.slow
 @requires_objects
 def test_a_checkpoint_records_its_recovery_and_the_runner_moves_by_it_once_lost(tmp_path):
     """`tandem3d export --recovery-after N` records the recovery; eval uses it unless told otherwise (0: off);
@@ -216,6 +220,7 @@ def test_ppo_icp_moves_with_the_shipped_tandem3d_explorer(noise):
         assert ours[key] == tandem3d[key], key
 
 
+@pytest.mark.slow
 @requires_objects
 def test_initial_contact_goes_down_to_the_first_reading_then_hands_over(tmp_path):
     """The paper's setup: the finger first makes its initial contact at the centre. The spec says so in its

@@ -38,6 +38,7 @@ def test_sensing_surface_samples_are_area_uniform_and_on_the_finger(rng):
     assert counts.min() / counts.max() > 0.95
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mean", [0.0005, 0.002, 0.01])
 def test_localisation_noise_moves_readings_by_the_given_mean_along_the_finger(rng, mean):
     model = NoiseModel(0.0, mean)

@@ -1,12 +1,16 @@
 """The package as a user installs it: a plain (non-editable) install finds its shipped checkpoints."""
 from __future__ import annotations
 
+import pytest
+
 import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+pytestmark = pytest.mark.slow
 
 
 def test_a_non_editable_install_finds_the_shipped_checkpoints(tmp_path):

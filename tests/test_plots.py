@@ -2,6 +2,8 @@
 and the rendered video's last frame keeps its overlay."""
 from __future__ import annotations
 
+import pytest
+
 import imageio.v3 as iio
 import numpy as np
 
@@ -26,6 +28,7 @@ def test_reliability_bins_give_each_bins_mean_confidence_and_accuracy():
     np.testing.assert_allclose([mean[9], accuracy[9], accuracy[0], accuracy[1]], [0.9625, 0.75, 0.0, 1.0])
 
 
+@pytest.mark.slow
 @requires_objects
 def test_eval_writes_its_plots_and_episodes_record_their_beliefs(tmp_path):
     from tandem3d_ms.evaluate import evaluate
@@ -46,6 +49,7 @@ def test_eval_writes_its_plots_and_episodes_record_their_beliefs(tmp_path):
     assert last[1] > 0.98 and last[2] == int(episode["success"])  # the belief that ended the episode
 
 
+@pytest.mark.slow
 @requires_objects
 def test_the_videos_last_frame_keeps_its_overlay(tmp_path):
     from tandem3d_ms.cli import Render, render

@@ -10,6 +10,8 @@ from conftest import requires_objects
 
 ray = pytest.importorskip("ray")  # in the [test] extra; `pip install tandem3d-ms[ray]` for users
 
+pytestmark = pytest.mark.slow
+
 
 @requires_objects
 def test_ray_episodes_equal_the_process_backends(tmp_path):

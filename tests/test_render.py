@@ -1,6 +1,8 @@
 """Video through ManiSkill's RecordEpisode on the CPU renderer, and the readings picture."""
 from __future__ import annotations
 
+import pytest
+
 import gymnasium as gym
 import imageio.v3 as iio
 import numpy as np
@@ -14,6 +16,7 @@ from tandem3d_ms.wrappers import FlatObservations
 pytestmark = requires_objects
 
 
+@pytest.mark.slow
 def test_record_episode_writes_a_video_that_shows_readings(tmp_path):
     env = RecordEpisode(gym.make("TactileRecognize-v0", object_ids=["019_pitcher_base"], render_mode="rgb_array"),
                         str(tmp_path), save_trajectory=False, save_video=True, video_fps=10, max_steps_per_video=40)

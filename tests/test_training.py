@@ -24,6 +24,8 @@ PHASE_NAMES = ["demonstrations", "warm_start", "behaviour_cloning", "dagger", "t
 SEED_BLOCKS = {"demonstrations": "demonstrations", "dagger": "dagger", "ppo": "ppo", "trajectories": "trajectories",
                "held-out": "held-out", "validation": "validation"}
 
+pytestmark = pytest.mark.slow
+
 
 def _train(*args, check_rc=True, **kwargs):
     result = subprocess.run([*TRAIN, *map(str, args)], capture_output=True, text=True, **kwargs)

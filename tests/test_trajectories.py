@@ -16,6 +16,7 @@ from tandem3d_ms.trajectories import all_prefixes, prefix_batch, record_trajecto
 SHIPPED_HIGH = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "tandem3d_high.pt"
 
 
+@pytest.mark.slow
 @requires_objects
 def test_a_trajectory_holds_the_episode_of_its_discriminator():
     from tandem3d_ms.methods import EpisodeRunner, method_spec

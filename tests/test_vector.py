@@ -10,6 +10,7 @@ from tandem3d_ms.vector import make_vec_env
 pytestmark = requires_objects
 
 
+@pytest.mark.slow
 def test_async_vector_env_steps_and_autoresets_on_the_same_step():
     envs = make_vec_env(2, object_ids=["025_mug", "024_bowl"], max_episode_steps=5)
     obs, info = envs.reset(seed=[0, 1])
@@ -28,6 +29,7 @@ def test_vector_env_rejects_a_bad_count():
         make_vec_env(0)
 
 
+@pytest.mark.slow
 def test_unseeded_workers_play_different_episodes():
     """ManiSkill seeds every env it makes alike; the vector env's workers must still differ, after an
     autoreset too."""
