@@ -21,18 +21,15 @@ import sys
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
 
 def run_ours(object_id: str, steps: int, explorer_name: str, seed: int = 0) -> dict:
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
-
     import tandem3d_ms  # noqa: F401
     from tandem3d_ms.explorers import EXPLORERS
-    from tandem3d_ms.wrappers import FlatObservations
+    from tandem3d_ms.wrappers import make_cpu_env
 
-    env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", object_ids=[object_id], max_episode_steps=10**9)))
+    env = make_cpu_env(object_ids=[object_id], max_episode_steps=10**9)
     explorer = EXPLORERS[explorer_name](seed=seed)
     obs, _ = env.reset(seed=seed)
     start = time.perf_counter()
@@ -47,13 +44,11 @@ def run_ours(object_id: str, steps: int, explorer_name: str, seed: int = 0) -> d
 
 
 def run_resets(count: int = 200) -> dict:
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
-
     import tandem3d_ms  # noqa: F401
-    from tandem3d_ms.wrappers import FlatObservations
+    from tandem3d_ms.wrappers import make_cpu_env
 
     start = time.perf_counter()
-    env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0")))
+    env = make_cpu_env()
     make_seconds = time.perf_counter() - start
     start = time.perf_counter()
     for seed in range(count):

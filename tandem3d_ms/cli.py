@@ -69,17 +69,16 @@ def _make_env(args: Demo, **kwargs):
 
 
 def demo(args: Demo) -> dict:
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
     from mani_skill.utils.wrappers.record import RecordEpisode
 
-    from tandem3d_ms.wrappers import FlatObservations
+    from tandem3d_ms.wrappers import FastCPUGymWrapper, FlatObservations
 
     from tandem3d_ms.explorers import EXPLORERS
     from tandem3d_ms.viz import save_readings_png
 
     prepare_assets(PrepareAssets(args.object_dir, args.object_set))
     args.out.mkdir(parents=True, exist_ok=True)
-    env = FlatObservations(CPUGymWrapper(_make_env(args)))
+    env = FlatObservations(FastCPUGymWrapper(_make_env(args)))
     explorer = EXPLORERS[args.explorer](seed=args.seed)
     rows = []
     start = time.perf_counter()
@@ -106,7 +105,7 @@ def demo(args: Demo) -> dict:
     if args.video_steps > 0:
         env = RecordEpisode(_make_env(args, render_mode="rgb_array"), str(args.out / "videos"),
                             save_trajectory=False, save_video=True, video_fps=20, max_steps_per_video=args.video_steps)
-        env = FlatObservations(CPUGymWrapper(env))
+        env = FlatObservations(FastCPUGymWrapper(env))
         obs, info = env.reset(seed=args.seed)
         explorer.reset()
         for _ in range(args.video_steps):

@@ -31,15 +31,13 @@ from tandem3d_ms.recognition import readings_batch
 
 def _record(job: tuple) -> list[dict]:
     seeds, steps, explorer_name, explorer_kwargs, env_kwargs = job
-    import gymnasium as gym
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
     import tandem3d_ms  # noqa: F401  (registers the env in this process)
     from tandem3d_ms.explorers import EXPLORERS
-    from tandem3d_ms.wrappers import FlatObservations
+    from tandem3d_ms.wrappers import make_cpu_env
 
     torch.set_num_threads(1)
-    env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", max_episode_steps=steps + 1, **env_kwargs)))
+    env = make_cpu_env(max_episode_steps=steps + 1, **env_kwargs)
     demos = []
     for seed in seeds:
         obs, info = env.reset(seed=int(seed))

@@ -141,14 +141,12 @@ class EpisodeRunner:
     which cost more than the simulation itself."""
 
     def __init__(self, spec: EpisodeSpec):
-        import gymnasium as gym
-        from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
         import tandem3d_ms  # noqa: F401  (registers the env in this process)
         from tandem3d_ms.checkpoint import load_checkpoint
         from tandem3d_ms.evaluate import discriminator_of, load_agent
         from tandem3d_ms.recognition import recognition_env
-        from tandem3d_ms.wrappers import FlatObservations
+        from tandem3d_ms.wrappers import make_cpu_env
 
         torch.set_num_threads(1)  # one core per worker process
         method = METHODS[spec.method]
@@ -158,7 +156,7 @@ class EpisodeRunner:
                 self.network, discriminator, _ = load_agent(spec.checkpoint, all_in_one=method.discriminator == "none")
             else:
                 discriminator = discriminator_of(load_checkpoint(spec.checkpoint), spec.checkpoint)
-        env = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", **dict(spec.env_kwargs))))
+        env = make_cpu_env(**dict(spec.env_kwargs))
         self.env = recognition_env(env, method.discriminator, discriminator, spec.threshold, spec.max_points)
         self.discriminator = discriminator
 

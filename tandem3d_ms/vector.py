@@ -12,13 +12,12 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 def _env_thunk(env_id: str, kwargs: dict, wrap: Callable | None) -> Callable[[], gym.Env]:
     def make() -> gym.Env:
         import torch
-        from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
         import tandem3d_ms  # noqa: F401  (registers the env in the worker)
-        from tandem3d_ms.wrappers import FlatObservations
+        from tandem3d_ms.wrappers import make_cpu_env
 
         torch.set_num_threads(1)  # one core per worker process
-        env = FreshSeeds(FlatObservations(CPUGymWrapper(gym.make(env_id, **kwargs))))
+        env = FreshSeeds(make_cpu_env(env_id, **kwargs))
         return wrap(env) if wrap is not None else env
 
     return make

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium import spaces
+from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
 
 class FlatObservations(gym.ObservationWrapper):
@@ -40,13 +42,41 @@ class FlatObservations(gym.ObservationWrapper):
                 for part in self.PARTS for key, value in observation[part].items()}
 
 
+def _unbatched(value):
+    """ManiSkill's ``common.unbatch(common.to_numpy(value))`` for this env's outputs (dicts of CPU tensors
+    with a batch of one), in one pass: a one-element tensor becomes a Python scalar, others lose the batch."""
+    if isinstance(value, dict):
+        return {k: _unbatched(v) for k, v in value.items()}
+    if isinstance(value, torch.Tensor):
+        value = value.numpy()
+        return value.item() if value.shape == (1,) else value[0]
+    return value
+
+
+class FastCPUGymWrapper(CPUGymWrapper):
+    """ManiSkill's ``CPUGymWrapper`` with its step and reset converting in one pass: the same values and
+    types (``tests/test_wrappers.py`` compares them); its generic recursive conversion took about a third
+    of an env step."""
+
+    def step(self, action):
+        if self.record_metrics or self.ignore_terminations:
+            return super().step(action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return (_unbatched(obs), _unbatched(reward), _unbatched(terminated), _unbatched(truncated),
+                _unbatched(info))
+
+    def reset(self, *, seed=None, options=None):
+        if self.record_metrics:
+            return super().reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        return _unbatched(obs), _unbatched(info)
+
+
 def make_cpu_env(env_id: str = "TactileRecognize-v0", **kwargs) -> gym.Env:
     """One env as the project's code reads it: numpy, unbatched, the flat dict (`kwargs` go to ``gym.make``)."""
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
-
     import tandem3d_ms  # noqa: F401  (registers the env)
 
-    return FlatObservations(CPUGymWrapper(gym.make(env_id, **kwargs)))
+    return FlatObservations(FastCPUGymWrapper(gym.make(env_id, **kwargs)))
 
 
 class ArrayObservations(gym.ObservationWrapper):

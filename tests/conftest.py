@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -22,11 +21,9 @@ requires_objects = pytest.mark.skipif(not _objects_available(), reason=(
 
 
 def make_env(**kwargs):
-    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+    from tandem3d_ms.wrappers import make_cpu_env
 
-    from tandem3d_ms.wrappers import FlatObservations
-
-    return FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
+    return make_cpu_env(**kwargs)
 
 
 @pytest.fixture(scope="session")

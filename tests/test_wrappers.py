@@ -55,3 +55,40 @@ def test_array_observations_refuses_what_it_cannot_wrap():
     env = gym.make("CartPole-v1")
     with pytest.raises(TypeError, match="wraps a Dict observation space"):
         ArrayObservations(env)
+
+
+@requires_objects
+def test_the_fast_cpu_wrapper_gives_what_maniskills_gives():
+    """FastCPUGymWrapper converts in one pass; values, dtypes, shapes and Python types stay ManiSkill's."""
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    from tandem3d_ms.explorers import TouchSeekingExplorer
+    from tandem3d_ms.wrappers import FastCPUGymWrapper
+
+    def same(a, b):
+        if isinstance(a, (dict, tuple, list)):
+            assert type(a) is type(b) and len(a) == len(b)
+            for x, y in (zip(a.values(), b.values()) if isinstance(a, dict) else zip(a, b)):
+                same(x, y)
+            if isinstance(a, dict):
+                assert list(a) == list(b)
+            return
+        assert type(a) is type(b), (type(a), type(b))
+        if isinstance(a, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+
+    kwargs = dict(object_ids=["025_mug"], noise="high", max_episode_steps=60)
+    theirs = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
+    ours = FlatObservations(FastCPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
+    first = theirs.reset(seed=3)
+    same(first, ours.reset(seed=3))
+    explorer, obs = TouchSeekingExplorer(seed=1), first[0]
+    for _ in range(60):
+        action = explorer.act(obs)
+        step = theirs.step(action)
+        same(step, ours.step(action))
+        obs = step[0]
+    assert int(obs["num_readings"]) > 0
+    theirs.close()
+    ours.close()
