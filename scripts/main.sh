@@ -2,7 +2,7 @@
 # The main job, end to end and offline: install, find the object meshes (the package's own YCB10 meshes,
 # or $TANDEM3D_OBJECT_DIR's), then
 #  - with shipped checkpoints (assets/checkpoints/tandem3d_{low,high}.pt): evaluate them under their noise,
-#    print the results table beside the paper's and write results/ (JSON, table, video, pictures);
+#    print the results table beside the paper's and write results/ (JSON, table, plots, video, pictures);
 #    EPISODES (default 100) sets the evaluation size;
 #  - without them: run episodes with the scripted touch-seeking explorer (tandem3d demo), print the
 #    summary and write results/demo/ (summary.json, video, readings picture).
@@ -21,7 +21,7 @@ mkdir -p results
 for noise in low high; do
   echo "== TANDEM3D, trained and evaluated under $noise noise, $EPISODES episodes"
   "$PY" -m tandem3d_ms.cli eval --checkpoint "assets/checkpoints/tandem3d_$noise.pt" --noise "$noise" \
-    --episodes "$EPISODES" --json "results/tandem3d_$noise.json"
+    --episodes "$EPISODES" --json "results/tandem3d_$noise.json" --plots "results/plots_$noise"
 done
 "$PY" -m tandem3d_ms.cli render --checkpoint assets/checkpoints/tandem3d_low.pt --noise low --episodes 1 \
   --out results/render
@@ -36,5 +36,6 @@ rows += ["| TANDEM3D (paper, Table I) | low | 1000 | 45.73 +- 96.88 | 9.42 +- 9.
          "| TANDEM3D (paper, Table I) | high | 1000 | 43.02 +- 71.08 | 9.81 +- 10.61 | 0.93 |"]
 open("results/table.md", "w").write("\n".join(rows) + "\n")
 print("\n".join(rows))
-print("\nresults/table.md, results/tandem3d_{low,high}.json, results/render/*.mp4 and *.png")
+print("\nresults/table.md, results/tandem3d_{low,high}.json, results/plots_{low,high}/*.png, "
+      "results/render/*.mp4 and *.png")
 PYEOF

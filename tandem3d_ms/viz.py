@@ -113,8 +113,10 @@ def save_eval_plots(episodes: list[dict], summary: dict, out_dir: str | Path) ->
     for ax, key, name in ((axes[0], "actions", "actions"), (axes[1], "points", "readings")):
         top = max([e[key] for e in episodes] + [1])
         budgets = np.unique(np.linspace(0, top, 200).astype(int))
-        ax.plot(budgets, success_within(episodes, key, budgets), color="tab:blue")
-        ax.set_xscale("symlog", linthresh=10)
+        ax.step(budgets, success_within(episodes, key, budgets), where="post", color="tab:blue")
+        if top > 200:  # a long tail (episodes to the 2,000-step cap): a log scale past 10
+            ax.set_xscale("symlog", linthresh=10)
+        ax.set_xlim(left=0)
         ax.set_xlabel(f"{name} spent (k)")
         ax.set_ylabel("share of episodes right within k")
         ax.set_ylim(0, 1.02)
