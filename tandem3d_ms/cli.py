@@ -71,10 +71,9 @@ def _make_env(args: Demo, **kwargs):
 def demo(args: Demo) -> dict:
     from mani_skill.utils.wrappers.record import RecordEpisode
 
-    from tandem3d_ms.wrappers import FastCPUGymWrapper, FlatObservations
-
     from tandem3d_ms.explorers import EXPLORERS
     from tandem3d_ms.viz import save_readings_png
+    from tandem3d_ms.wrappers import FastCPUGymWrapper, FlatObservations
 
     prepare_assets(PrepareAssets(args.object_dir, args.object_set))
     args.out.mkdir(parents=True, exist_ok=True)

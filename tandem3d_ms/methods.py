@@ -141,7 +141,6 @@ class EpisodeRunner:
     which cost more than the simulation itself."""
 
     def __init__(self, spec: EpisodeSpec):
-
         import tandem3d_ms  # noqa: F401  (registers the env in this process)
         from tandem3d_ms.checkpoint import load_checkpoint
         from tandem3d_ms.evaluate import discriminator_of, load_agent

@@ -38,7 +38,7 @@ def check_eval_seeds(seed, episodes: int) -> None:
     fewer than one episode."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"--episodes={episodes!r}; expected a positive integer")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed + max(episodes, 1) > EVAL_SEEDS.stop:
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed + episodes > EVAL_SEEDS.stop:
         raise ValueError(f"--seed={seed!r} with --episodes={episodes}; expected evaluation seeds in [0, 2^31): "
                          "seeds from 2^31 on are training's")
 

@@ -2,6 +2,7 @@
 and an evaluation's plots (success against the actions and readings spent, reliability, confusion)."""
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -53,8 +54,6 @@ def save_readings_png(path: str | Path, readings: np.ndarray, mesh: trimesh.Trim
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
-    import textwrap
-
     ax.set_title("\n".join(textwrap.wrap(title or f"{len(readings)} readings", 48)), fontsize=10)
     fig.tight_layout()
     from tandem3d_ms.objects import atomic_path
@@ -128,8 +127,9 @@ def save_eval_plots(episodes: list[dict], summary: dict, out_dir: str | Path) ->
     fig, ax = plt.subplots(figsize=(5, 5), dpi=110)
     mean, accuracy, count = reliability_bins(beliefs[:, 1], beliefs[:, 2] > 0.5)
     ax.plot([0, 1], [0, 1], color="0.6", linestyle="--", linewidth=1)
-    ax.bar(np.arange(10) / 10 + 0.05, np.nan_to_num(accuracy), width=0.09, color="tab:blue", alpha=0.8)
-    for x, a, n in zip(np.arange(10) / 10 + 0.05, accuracy, count):
+    centres = (np.arange(len(count)) + 0.5) / len(count)
+    ax.bar(centres, np.nan_to_num(accuracy), width=0.9 / len(count), color="tab:blue", alpha=0.8)
+    for x, a, n in zip(centres, accuracy, count):
         if n:
             ax.text(x, min(a, 0.93) + 0.02, str(n), ha="center", fontsize=7)
     ax.set_xlabel("confidence after a reading")
