@@ -191,11 +191,11 @@ def _paper_recipe(noise: str) -> Recipe:
     then PPO on the paper's reward."""
     return Recipe(
         name=noise, noise=noise, noise_levels=(0.4, 0.024, 0.010),
-        demonstrations=Demonstrations(episodes=2000, steps=150),
-        warm_start=WarmStart(steps=3000),
+        demonstrations=Demonstrations(episodes=3000, steps=150),
+        warm_start=WarmStart(steps=12000),  # at 3,000 steps its held-out accuracy was still rising (0.81)
         behaviour_cloning=BehaviourCloning(steps=3000),
         dagger=Dagger(rounds=16, steps=1024, bc_steps=400),
-        trajectories=Trajectories(episodes=2500, steps=100, val_episodes=300, disc_steps=4000),
+        trajectories=Trajectories(episodes=2500, steps=100, val_episodes=300, disc_steps=6000),
         ppo=PPO(total_timesteps=250_000),
     )
 
