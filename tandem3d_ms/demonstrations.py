@@ -30,10 +30,10 @@ from tandem3d_ms.recognition import readings_batch
 
 
 def _record(job: tuple) -> list[dict]:
-    seeds, steps, explorer_name, explorer_kwargs, env_kwargs = job
+    seeds, steps, explorer_name, explorer_kwargs, initial_contact, env_kwargs = job
 
     import tandem3d_ms  # noqa: F401  (registers the env in this process)
-    from tandem3d_ms.explorers import EXPLORERS
+    from tandem3d_ms.explorers import EXPLORERS, InitialContact
     from tandem3d_ms.wrappers import make_cpu_env
 
     torch.set_num_threads(1)
@@ -42,6 +42,8 @@ def _record(job: tuple) -> list[dict]:
     for seed in seeds:
         obs, info = env.reset(seed=int(seed))
         explorer = EXPLORERS[explorer_name](seed=int(seed), **explorer_kwargs)  # an episode depends on its seed alone
+        if initial_contact:
+            explorer = InitialContact(explorer)
         tip_pos, tip_axis, counts, actions, reading_steps = [], [], [], [], []
         for t in range(steps):
             action = explorer.act(obs)
@@ -66,10 +68,12 @@ def _record(job: tuple) -> list[dict]:
 
 
 def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2, explorer: str = "edge-follower",
-                          explorer_kwargs: dict | None = None, seed: int = 0, **env_kwargs) -> list[dict]:
+                          explorer_kwargs: dict | None = None, seed: int = 0, initial_contact: bool = False,
+                          **env_kwargs) -> list[dict]:
     """`episodes` episodes of `steps` moves of a scripted explorer (a name of ``tandem3d_ms.explorers.EXPLORERS``,
     built with `explorer_kwargs`), over `num_workers` processes.  Episode k has seed `seed` + k (the env's
-    reset and the explorer's randomness), whatever the number of workers.
+    reset and the explorer's randomness), whatever the number of workers.  With `initial_contact` the finger
+    first goes down at the centre to its first reading (``explorers.InitialContact``).
     """
     for name, value in dict(episodes=episodes, steps=steps, num_workers=num_workers).items():
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -79,7 +83,7 @@ def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2,
     if explorer not in EXPLORERS:
         raise ValueError(f"explorer={explorer!r}; expected one of {sorted(EXPLORERS)}")
     seeds = np.arange(seed, seed + episodes)
-    jobs = [(list(part), steps, explorer, dict(explorer_kwargs or {}), env_kwargs)
+    jobs = [(list(part), steps, explorer, dict(explorer_kwargs or {}), bool(initial_contact), env_kwargs)
             for part in np.array_split(seeds, min(num_workers, episodes))]
     if len(jobs) == 1:
         return _record(jobs[0])

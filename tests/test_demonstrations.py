@@ -413,3 +413,22 @@ def test_the_sliding_contour_expert_slides_off_a_top_without_lifting():
     backing, sliding = ContourExplorer(), ContourExplorer(back_off=False)
     assert [backing.expert_action(dict(obs, steps=np.int32(s))) for s in (12, 13, 14, 15)] == [4, 0, 0, 5]
     assert [sliding.expert_action(dict(obs, steps=np.int32(s))) for s in (12, 13, 14)] == [0, 0, 5]
+
+
+@requires_objects
+def test_demonstrations_with_the_initial_contact_go_down_until_the_first_reading():
+    """The baselines' recipes record Not-go-back and Info-gain with the paper's initial contact: every move
+    before the first reading is straight down, and the first reading comes from it; without it they do not."""
+    from tandem3d_ms.explorers import DOWN
+
+    seeds = 2**31 + 11  # a training seed
+    with_contact = record_demonstrations(2, steps=80, num_workers=2, seed=seeds, noise="none",
+                                         explorer="not-go-back", initial_contact=True)
+    without = record_demonstrations(2, steps=80, num_workers=2, seed=seeds, noise="none", explorer="not-go-back")
+    for demo in with_contact:
+        assert len(demo["reading_steps"]) > 0, "the descent at the centre never touched"
+        first = int(demo["reading_steps"][0])  # the reading came after move first - 1
+        assert (demo["actions"][:first] == DOWN).all() and first > 1
+        assert not (demo["actions"][first:first + 20] == DOWN).all()  # then the explorer moves as it likes
+    for demo in without:
+        assert not (demo["actions"][:5] == DOWN).all()

@@ -202,6 +202,23 @@ def test_a_resumed_run_must_have_its_recipe(tmp_path):
         check_run_folder(tmp_path, recipe, resume=False, overwrite=False)
 
 
+def test_every_shipped_learned_checkpoint_has_a_recipe():
+    """Each method with weights is rebuilt by a preset that trains what the method runs: a baseline's
+    discriminator on its own scripted explorer's episodes, All-in-one as one network, TANDEM3D (and PPO-ICP,
+    its explorer) by low / high."""
+    from tandem3d_ms.methods import METHODS
+
+    for method in METHODS.values():
+        if method.weights in ("tandem3d", "ppo-icp"):
+            assert {"low", "high"} <= PRESETS.keys() and not PRESETS["low"].all_in_one
+        elif method.weights is not None:
+            recipe = PRESETS[method.weights]
+            assert recipe.all_in_one == (method.discriminator == "none"), method.name
+            if method.explorer != "network":
+                assert recipe.demonstrations.explorer == method.explorer, method.name
+                assert recipe.warm_start.steps > 0 and recipe.ppo.total_timesteps == 0, method.name
+
+
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_presets_pass_their_own_checks(name):
     assert check(preset(name)).name == name

@@ -173,7 +173,8 @@ def demonstrations(state: TrainState) -> None:
         first = len(state.demos)
         count = min(cfg.chunk, cfg.episodes - first)
         state.demos += record_demonstrations(count, cfg.steps, recipe.num_envs, explorer=cfg.explorer,
-                                             explorer_kwargs=kwargs, seed=seeds[first], **env_kwargs(state))
+                                             explorer_kwargs=kwargs, seed=seeds[first],
+                                             initial_contact=cfg.initial_contact, **env_kwargs(state))
         state.played("demonstrations", seeds[first:first + count])
         save_demonstrations(path, state.demos)
         clock.env_steps += count * cfg.steps

@@ -146,7 +146,8 @@ class Train:
     """Train TANDEM3D with a recipe (every phase from nothing, or resumed), ending with <out>/export.pt."""
 
     recipe: str = "low"
-    """low | high (the shipped checkpoints' recipes) | smoke (every phase, tiny)"""
+    """low | high (the shipped TANDEM3D checkpoints' recipes) | smoke (every phase, tiny) | random-walk |
+    not-go-back | info-gain | edge-follower | all-in-one (Table I's learned baselines)"""
     out: Path = Path("runs/tandem3d")
     """run folder: state.pt, progress.csv, tensorboard/, imitation.pt, best.pt, export.pt"""
     resume: bool = False

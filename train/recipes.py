@@ -12,7 +12,9 @@ trajectories       the explorer's own uncut episodes; the discriminator is fine-
 ppo                PPO co-training on the paper's reward, the discriminator learning the explorer's clouds
 =================  ======================================================================================
 
-``low`` and ``high`` rebuild the shipped checkpoints; ``smoke`` runs every phase at tiny sizes (CI).
+``low`` and ``high`` rebuild the shipped TANDEM3D checkpoints; ``smoke`` runs every phase at tiny sizes (CI);
+``random-walk``, ``not-go-back``, ``info-gain``, ``edge-follower`` and ``all-in-one`` train Table I's learned
+baselines (``--noise high`` for their high-noise checkpoints).
 Override any field on the command line, e.g. ``tandem3d train --recipe low --ppo.total-timesteps 400000``.
 """
 from __future__ import annotations
@@ -40,6 +42,9 @@ class Demonstrations:
     """the contour expert backs off after every reading (False: only after one that came at once)"""
     chunk: int = 200
     """episodes recorded between saves (a killed run loses at most one chunk)"""
+    initial_contact: bool = False
+    """the explorer first goes down at the workspace centre to its first reading (``explorers.InitialContact``),
+    as ``tandem3d table --initial-contact`` runs the baselines"""
 
 
 @dataclass
@@ -214,7 +219,32 @@ def _smoke() -> Recipe:
     )
 
 
-PRESETS = {"low": _paper_recipe("low"), "high": _paper_recipe("high"), "smoke": _smoke()}
+def _baseline(method: str) -> Recipe:
+    """A Table I baseline's discriminator (its explorer is scripted): episodes of that explorer, then the
+    discriminator learns their clouds.  Under ``--noise high`` for the high-noise checkpoint; Edge-follower's
+    episodes have no contact noise (paper, "Edge-follower").  Not-go-back and Info-gain start with the
+    initial contact of the paper's setup; Info-gain's moves read the discriminator, so its recipe starts
+    from a trained one (``--init``)."""
+    explorer = {"random-walk": "random"}.get(method, method)
+    episodes, steps = {"edge-follower": (2000, 150), "info-gain": (200, 1000)}.get(method, (1000, 1000))
+    return Recipe(
+        name=method, noise="low", contact_prob=0.0 if method == "edge-follower" else None,
+        demonstrations=Demonstrations(episodes=episodes, steps=steps, explorer=explorer,
+                                      initial_contact=method in ("not-go-back", "info-gain")),
+        warm_start=WarmStart(steps=6000),
+    )
+
+
+def _all_in_one() -> Recipe:
+    """The paper's All-in-one: one network of 12 moves and 10 guesses, imitation as in the paper recipe
+    (a guess is labelled once the warm-started teacher discriminator is sure), no trajectory phase."""
+    paper = _paper_recipe("low")
+    return dataclasses.replace(paper, name="all-in-one", all_in_one=True, noise_levels=None, trajectories=Trajectories(), ppo=PPO())
+
+
+PRESETS = {"low": _paper_recipe("low"), "high": _paper_recipe("high"), "smoke": _smoke(),
+           **{m: _baseline(m) for m in ("random-walk", "not-go-back", "info-gain", "edge-follower")},
+           "all-in-one": _all_in_one()}
 
 
 def preset(name: str) -> Recipe:
