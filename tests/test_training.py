@@ -313,3 +313,28 @@ def test_truncated_episodes_are_bootstrapped_and_terminated_ones_are_not():
     advantages, returns = gae(rewards, values, dones, torch.tensor([7.0, 7.0]), torch.tensor([1.0, 1.0]), gamma, 1.0)
     assert returns[1].tolist() == pytest.approx([1.8, 1.0])
     assert returns[0].tolist() == pytest.approx([gamma * 1.8, gamma * 1.0])
+
+
+def test_wise_ft_keeps_the_share_that_stops_the_held_out_trajectories_best():
+    """Of the recipe's WiSE-FT shares, the discriminator ends at the one whose held-out score is lowest, each
+    share's score logged; a recipe cannot ask for a choice without held-out trajectories."""
+    from types import SimpleNamespace
+
+    from tandem3d_ms.train.phases import interpolate
+
+    net = torch.nn.Linear(3, 2)
+    torch.nn.init.constant_(net.weight, 1.0), torch.nn.init.constant_(net.bias, 1.0)  # the fine-tuned weights
+    rows = []
+    state = SimpleNamespace(discriminator=net, extra=dict(start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}),
+                            log=lambda **row: rows.append(row))
+    # a held-out score that is best where the weights are 0.25 of the way from the start
+    scores = lambda: dict(val_success_rate=1.0, val_actions_mean=float(abs(net.weight.mean() - 0.25)) * 100)  # noqa: E731
+    share = interpolate(state, (0.0, 0.25, 0.5, 1.0), scores, 10, SimpleNamespace(elapsed=lambda: 0.0))
+    assert share == 0.25 and state.extra["interpolation"] == 0.25
+    assert torch.allclose(net.weight, torch.full_like(net.weight, 0.25))
+    assert [r["interpolation"] for r in rows] == [0.0, 0.25, 0.5, 1.0]
+    recipe = preset("smoke")
+    recipe.trajectories.val_episodes = 0  # a copy: the preset itself stays as it is
+    with pytest.raises(ValueError, match="held-out"):
+        check(recipe)
+    assert preset("smoke").trajectories.val_episodes > 0

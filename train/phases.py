@@ -25,6 +25,8 @@ from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_ba
 from tandem3d_ms.train.recipes import to_dict
 from tandem3d_ms.train.state import PhaseClock, TrainState, discriminator_step
 
+FAILURE_COST = 500.0  # held-out and validation score: mean #actions + this x failure rate (lower is better)
+
 
 # ---------------------------------------------------------------------- shared pieces
 def env_kwargs(state: TrainState) -> dict:
@@ -367,7 +369,8 @@ def dagger(state: TrainState) -> None:
 def trajectories(state: TrainState) -> None:
     """The explorer's own episodes as evaluation moves it (greedy, the recovery), nothing ending them; the
     discriminator is fine-tuned on every prefix of their clouds, scored as the stopper of held-out ones, and
-    its weights finally moved back towards its start by `interpolation` (WiSE-FT)."""
+    its weights finally moved back towards its start (WiSE-FT) by the share of `interpolation` that stops the
+    held-out trajectories best."""
     cfg, recipe, path = state.recipe.trajectories, state.recipe, state.out / "trajectories.pt"
     if cfg.episodes == 0:
         return
@@ -427,12 +430,31 @@ def trajectories(state: TrainState) -> None:
             state.log(**row)
             print(f"discriminator fine-tuning {step}/{cfg.disc_steps}: loss {loss:.3f}, held out: success "
                   f"{row.get('val_success_rate', float('nan')):.3f}, #actions {row.get('val_actions_mean', float('nan')):.1f}")
-            if step == cfg.disc_steps and cfg.interpolation < 1.0:  # before the save, so a resume redoes neither
-                start = state.extra["start"]
-                state.discriminator.load_state_dict({
-                    k: cfg.interpolation * v + (1.0 - cfg.interpolation) * start[k].to(v.device)
-                    if v.is_floating_point() else v for k, v in state.discriminator.state_dict().items()})
-                state.log(phase="trajectories-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
-                          **scores())
+            if step == cfg.disc_steps and tuple(cfg.interpolation) != (1.0,):  # before the save: a resume redoes neither
+                interpolate(state, cfg.interpolation, scores, step, clock)
             clock.save(recorded=len(state.trajectories), held=len(state.held_out), step=step)
     clock.finish()
+
+
+def interpolate(state: TrainState, shares, scores, step: int, clock: PhaseClock) -> float:
+    """WiSE-FT: the discriminator's weights set to share x fine-tuned + (1 - share) x start, for the share whose
+    held-out score (#actions + FAILURE_COST x failure rate) is lowest; each share's score is logged."""
+    start, tuned = state.extra["start"], {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
+    best = None
+    for share in shares:
+        state.discriminator.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device)
+                                             if v.is_floating_point() else v for k, v in tuned.items()})
+        row = scores()
+        state.log(phase="trajectories-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
+                  interpolation=float(share), **row)
+        score = row["val_actions_mean"] + FAILURE_COST * (1.0 - row["val_success_rate"]) if row else 0.0
+        print(f"WiSE-FT share {share:.2f}: held out: success {row.get('val_success_rate', float('nan')):.3f}, "
+              f"#actions {row.get('val_actions_mean', float('nan')):.1f}")
+        if best is None or score < best[0]:
+            best = (score, share)
+    share = best[1]
+    state.discriminator.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device)
+                                         if v.is_floating_point() else v for k, v in tuned.items()})
+    state.extra["interpolation"] = float(share)
+    print(f"WiSE-FT: share {share:.2f} kept")
+    return float(share)

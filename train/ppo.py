@@ -24,12 +24,12 @@ import torch
 
 from tandem3d_ms.methods import method_spec, run_episodes
 from tandem3d_ms.seeds import training_seeds
-from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, env_kwargs, episode_stats, explorer_inputs,
-                                      export, recognition_envs, send_discriminator, set_lr)
+from tandem3d_ms.train.phases import (FAILURE_COST, DiscriminatorBatches, book_step, compute_threads, env_kwargs,
+                                      episode_stats, explorer_inputs, export, recognition_envs, send_discriminator,
+                                      set_lr)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 ROTATIONS = slice(6, 12)  # moves 6-11 turn the finger (``tasks.ACTION_NAMES``)
-FAILURE_COST = 500.0  # validation score: mean #actions + this x failure rate (lower is better)
 
 
 def gae(rewards, values, dones, next_value, next_done, gamma, lam):

@@ -19,6 +19,7 @@ Override any field on the command line, e.g. ``tandem3d train --recipe low --ppo
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal, Optional
@@ -86,8 +87,9 @@ class Trajectories:
     val_steps: int = 200
     disc_steps: int = 4000
     learning_rate: float = 1e-4
-    interpolation: float = 0.5
-    """the fine-tuned weights' share after the last step (WiSE-FT; 1: the fine-tuned weights alone)"""
+    interpolation: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+    """the fine-tuned weights' share after the last step (WiSE-FT; 1: the fine-tuned weights alone, 0: the
+    start's); of several, the one that stops the held-out trajectories best (#actions + 500 x failure rate)"""
     eval_every: int = 500
     chunk: int = 250
     """trajectories recorded between saves"""
@@ -250,7 +252,7 @@ PRESETS = {"low": _paper_recipe("low"), "high": _paper_recipe("high"), "smoke": 
 def preset(name: str) -> Recipe:
     if name not in PRESETS:
         raise ValueError(f"--recipe={name!r}; expected one of {sorted(PRESETS)}")
-    return dataclasses.replace(PRESETS[name])
+    return copy.deepcopy(PRESETS[name])  # its phases' settings too: a caller's changes stay its own
 
 
 def to_dict(recipe: Recipe) -> dict:
@@ -304,7 +306,13 @@ def check(recipe: Recipe) -> Recipe:
                         ("ppo.checkpoint-every", p.checkpoint_every)]:
         positive(name, value)
     share("dagger.beta", g.beta)
-    share("trajectories.interpolation", t.interpolation)
+    if not t.interpolation:
+        raise ValueError("--trajectories.interpolation is empty; expected one or more shares in [0, 1]")
+    for value in t.interpolation:
+        share("trajectories.interpolation", value)
+    if len(t.interpolation) > 1 and t.episodes and not t.val_episodes:
+        raise ValueError(f"--trajectories.interpolation={t.interpolation} picks a share on held-out trajectories; "
+                         "expected --trajectories.val-episodes > 0 or a single share")
     share("demonstrations.epsilon", d.epsilon)
     if (b.steps > 0 or recipe.demo_fraction > 0 and (w.steps or g.rounds)) and d.episodes < 1:
         raise ValueError(f"--behaviour-cloning.steps={b.steps} / --demo-fraction={recipe.demo_fraction} need "
