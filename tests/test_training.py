@@ -200,6 +200,12 @@ def test_a_resumed_run_must_have_its_recipe(tmp_path):
         check_run_folder(tmp_path, other, resume=True, overwrite=False)
     with pytest.raises(RunFolderError, match="holds a run"):
         check_run_folder(tmp_path, recipe, resume=False, overwrite=False)
+    # a run from before a setting existed ran as its default: it resumes at the default, not otherwise
+    older = {k: v for k, v in to_dict(recipe).items() if k != "all_in_one"}
+    (tmp_path / "recipe.json").write_text(json.dumps(older))
+    check_run_folder(tmp_path, recipe, resume=True, overwrite=False)
+    with pytest.raises(RunFolderError, match="all_in_one=False, not True"):
+        check_run_folder(tmp_path, dataclasses.replace(recipe, all_in_one=True), resume=True, overwrite=False)
 
 
 def test_every_shipped_learned_checkpoint_has_a_recipe():

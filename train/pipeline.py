@@ -60,8 +60,10 @@ def check_run_folder(out: Path, recipe: Recipe, resume: bool, overwrite: bool) -
     if resume and not holds_run:
         raise RunFolderError(f"--resume: {out} holds no run to resume (no recipe.json); expected a run folder")
     if resume:
-        saved = _flat(json.loads((out / "recipe.json").read_text()))
         now = _flat(to_dict(recipe))
+        # a setting newer than the run's recipe.json ran then as its default does now
+        saved = {**{k: v for k, v in _flat(to_dict(Recipe())).items() if k in now},
+                 **_flat(json.loads((out / "recipe.json").read_text()))}
         begun = begun_phases(out)
         free = RESUMABLE | {k for k in saved.keys() | now.keys()
                             if k.split(".")[0] in PHASE_GROUPS and k.split(".")[0] not in begun}
