@@ -344,3 +344,32 @@ def test_wise_ft_keeps_the_share_that_stops_the_held_out_trajectories_best():
     with pytest.raises(ValueError, match="held-out"):
         check(recipe)
     assert preset("smoke").trajectories.val_episodes > 0
+
+
+def test_jitter_moves_readings_along_the_surface_and_only_where_asked(tmp_path):
+    """Jittered discriminator clouds: each reading moved perpendicular to its normal (as localisation noise
+    moves a reading along the surface), by about the asked mean at most, normals and padding unchanged."""
+    from tandem3d_ms.train.phases import DiscriminatorBatches
+    from tandem3d_ms.train.state import TrainState
+
+    recipe = preset("smoke")
+    recipe.synthetic_fraction = recipe.demo_fraction = 0.0
+    recipe.jitter, recipe.disc_batch = 0.0, 256
+    state = TrainState(recipe, tmp_path, tensorboard=False)
+    state.demos = []
+    normals = torch.nn.functional.normalize(torch.randn(256, 8, 3), dim=-1)
+    clouds = torch.cat([torch.randn(256, 8, 3) * 0.05, normals], -1)
+    mask = torch.ones(256, 8, dtype=torch.bool)
+    mask[:, 6:] = False
+    clouds[:, 6:] = 0
+    main = lambda n: (clouds[:n].clone(), mask[:n].clone(), torch.zeros(n, dtype=torch.long))  # noqa: E731
+    assert torch.equal(DiscriminatorBatches(state).batch(main)[0], clouds)  # no jitter asked: untouched
+    moved, moved_mask, _ = DiscriminatorBatches(state, jitter=0.01).batch(main)
+    step = (moved[..., :3] - clouds[..., :3])[mask]
+    assert torch.equal(moved_mask, mask) and torch.equal(moved[..., 3:][mask], normals[mask])
+    assert (moved[~mask] == 0).all()
+    assert (step * normals[mask]).sum(-1).abs().max() < 1e-6  # along the surface
+    assert 0.002 < step.norm(dim=-1).mean() < 0.0075  # means drawn up to 10 mm: about 5 mm on average
+    recipe.trajectories.jitter = -0.001
+    with pytest.raises(ValueError, match="trajectories.jitter"):
+        check(recipe)

@@ -44,11 +44,13 @@ def env_kwargs(state: TrainState) -> dict:
 class DiscriminatorBatches:
     """Discriminator batches mixed from sources by share: `batch(main)` takes `recipe.synthetic_fraction` from
     synthetic touches and `recipe.demo_fraction` from demonstrations, `main` (n -> batch) filling the rest;
-    every cloud is then displaced along its normals by up to `recipe.jitter` (robustness to localisation noise)."""
+    every reading is then moved along the surface by a mean distance drawn up to `jitter` (default
+    `recipe.jitter`), as localisation noise moves it."""
 
-    def __init__(self, state: TrainState, demo_share: float | None = None):
+    def __init__(self, state: TrainState, demo_share: float | None = None, jitter: float | None = None):
         self.state, recipe = state, state.recipe
         self.demo_share = recipe.demo_fraction if demo_share is None else demo_share
+        self.jitter = recipe.jitter if jitter is None else jitter
         self.sampler = None
         if recipe.synthetic_fraction > 0:
             from tandem3d_ms.noise import make_noise
@@ -83,9 +85,9 @@ class DiscriminatorBatches:
                                                 (0, width - t.shape[1]))
         clouds, mask, labels = torch.cat([pad(p[0]) for p in parts]), torch.cat([pad(p[1]) for p in parts]), \
             torch.cat([p[2] for p in parts])
-        if recipe.jitter > 0:  # along the surface (perpendicular to the normal), Rayleigh-distributed distances
+        if self.jitter > 0:  # along the surface (perpendicular to the normal), Rayleigh-distributed distances
             g = self.state.generator
-            mean = torch.rand(len(clouds), 1, 1, generator=g) * recipe.jitter
+            mean = torch.rand(len(clouds), 1, 1, generator=g) * self.jitter
             normals = clouds[..., 3:]
             step = torch.randn(*clouds.shape[:2], 3, generator=g)
             step = step - (step * normals).sum(-1, keepdim=True) * normals  # onto the tangent plane
@@ -404,7 +406,7 @@ def trajectories(state: TrainState) -> None:
     if len(prefixes) == 0:
         raise ValueError(f"the {len(state.trajectories)} trajectories hold no reading; record more or longer ones "
                          f"(--trajectories.episodes, --trajectories.steps={cfg.steps})")
-    batches = DiscriminatorBatches(state)
+    batches = DiscriminatorBatches(state, jitter=cfg.jitter)
     main = lambda n: prefix_batch(state.trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],  # noqa: E731
                                   recipe.max_points, state.rng)
     set_lr(state.disc_optimizer, cfg.learning_rate)

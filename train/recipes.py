@@ -93,6 +93,9 @@ class Trajectories:
     eval_every: int = 500
     chunk: int = 250
     """trajectories recorded between saves"""
+    jitter: Optional[float] = None
+    """the fine-tune's clouds are moved along the surface as ``--jitter`` moves them, by up to this (metres;
+    None: ``--jitter``)"""
 
 
 @dataclass
@@ -285,6 +288,8 @@ def check(recipe: Recipe) -> Recipe:
     check_noise_levels(recipe.noise_levels)
     if recipe.jitter < 0:
         raise ValueError(f"--jitter={recipe.jitter!r}; expected metres >= 0")
+    if recipe.trajectories.jitter is not None and recipe.trajectories.jitter < 0:
+        raise ValueError(f"--trajectories.jitter={recipe.trajectories.jitter!r}; expected metres >= 0 or None")
     d, w, b, g, t, p = (recipe.demonstrations, recipe.warm_start, recipe.behaviour_cloning, recipe.dagger,
                         recipe.trajectories, recipe.ppo)
     for name, value in [("demonstrations.episodes", d.episodes), ("warm-start.steps", w.steps),
