@@ -14,6 +14,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
+from mani_skill.utils.registration import TimeLimitWrapper
 from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
 
@@ -44,21 +46,44 @@ class FlatObservations(gym.ObservationWrapper):
 
 def _unbatched(value):
     """ManiSkill's ``common.unbatch(common.to_numpy(value))`` for this env's outputs (dicts of CPU tensors
-    with a batch of one), in one pass: a one-element tensor becomes a Python scalar, others lose the batch."""
+    or numpy arrays with a batch of one), in one pass: a one-element value becomes a Python scalar, others
+    lose the batch."""
     if isinstance(value, dict):
         return {k: _unbatched(v) for k, v in value.items()}
     if isinstance(value, torch.Tensor):
         value = value.numpy()
+    if isinstance(value, np.ndarray):
         return value.item() if value.shape == (1,) else value[0]
     return value
 
 
 class FastCPUGymWrapper(CPUGymWrapper):
-    """ManiSkill's ``CPUGymWrapper`` with its step and reset converting in one pass: the same values and
-    types (``tests/test_wrappers.py`` compares them); its generic recursive conversion took about a third
-    of an env step."""
+    """ManiSkill's ``CPUGymWrapper`` with the same values and types (``tests/test_wrappers.py`` compares
+    them), faster: reset converts in one pass, and step, after a reset, goes straight to the env's
+    ``step_arrays`` (numpy, no batched tensors) and applies the time limit itself.  The tensors and their
+    generic conversion took about half of an env step."""
+
+    def __init__(self, env, **kwargs):
+        super().__init__(env, **kwargs)
+        base = env.unwrapped
+        self._direct = (hasattr(base, "step_arrays") and base.obs_mode == "state_dict" and base.reward_mode == "none"
+                        and not (self.record_metrics or self.ignore_terminations))
+        self._max_steps = None
+        layer = env
+        while isinstance(layer, gym.Wrapper):  # gym.make's layers only: any other wrapper's step must run
+            if isinstance(layer, TimeLimitWrapper):
+                self._max_steps = layer._max_episode_steps
+            elif not isinstance(layer, (OrderEnforcing, PassiveEnvChecker)):
+                self._direct = False
+            layer = layer.env
+        self._has_reset = False
 
     def step(self, action):
+        if self._direct and self._has_reset:
+            base = self.env.unwrapped
+            obs, info = base.step_arrays(action)
+            truncated = self._max_steps is not None and bool(base.elapsed_steps[0] >= self._max_steps)
+            return _unbatched(obs), 0.0, False, truncated, _unbatched(info)
         if self.record_metrics or self.ignore_terminations:
             return super().step(action)
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -66,6 +91,7 @@ class FastCPUGymWrapper(CPUGymWrapper):
                 _unbatched(info))
 
     def reset(self, *, seed=None, options=None):
+        self._has_reset = True
         if self.record_metrics:
             return super().reset(seed=seed, options=options)
         obs, info = self.env.reset(seed=seed, options=options)

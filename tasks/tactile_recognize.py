@@ -708,24 +708,31 @@ class TactileRecognizeEnv(BaseEnv):
     def evaluate(self):
         # The env alone never names the object, so it neither succeeds nor fails: recognition and its
         # success belong to the learner (``tandem3d_ms.recognition`` sets info["success"] when it stops).
+        return {k: torch.from_numpy(v) for k, v in self._info_arrays().items()}
+
+    def _info_arrays(self) -> dict[str, np.ndarray]:
+        """`evaluate()`'s values as numpy arrays with the batch of one."""
         info = dict(
-            success=torch.tensor([False]),
-            fail=torch.tensor([False]),
-            object_id=torch.tensor([self.object_id]),
-            object_pose=torch.from_numpy(self.object_pose[None].astype(np.float32)),
-            true_readings=torch.from_numpy(self.true_readings[None].copy()),
-            num_readings=torch.tensor([self.num_readings]),
+            success=np.array([False]),
+            fail=np.array([False]),
+            object_id=np.array([self.object_id], np.int64),
+            object_pose=self.object_pose[None].astype(np.float32),
+            true_readings=self.true_readings[None].copy(),
+            num_readings=np.array([self.num_readings], np.int64),
         )
-        info.update({k: torch.from_numpy(np.array([v])) for k, v in self.last_move.items()})
-        info.update({f"count_{k}": torch.from_numpy(np.array([v])) for k, v in self.counts.items()})
+        info.update({k: np.array([v]) for k, v in self.last_move.items()})
+        info.update({f"count_{k}": np.array([v]) for k, v in self.counts.items()})
         return info
 
     def _get_obs_agent(self):
         """The finger: its apex, the axis it points along and its pose (apex, quaternion w, x, y, z)."""
+        return {k: torch.from_numpy(v) for k, v in self._agent_arrays().items()}
+
+    def _agent_arrays(self) -> dict[str, np.ndarray]:
         return dict(
-            tip_pos=torch.from_numpy(self.finger_pos[None].astype(np.float32)),
-            tip_axis=torch.from_numpy(self.tip_axis()[None].astype(np.float32)),
-            finger_pose=torch.from_numpy(self.finger_pose()[None].astype(np.float32)),
+            tip_pos=self.finger_pos[None].astype(np.float32),
+            tip_axis=self.tip_axis()[None].astype(np.float32),
+            finger_pose=self.finger_pose()[None].astype(np.float32),
         )
 
     def _get_obs_extra(self, info: dict):
@@ -733,11 +740,27 @@ class TactileRecognizeEnv(BaseEnv):
         came (the step count, from 1, after its move), whether this step gave one, and the steps so far:
         how recent a reading is, which an unordered cloud cannot tell.  Under obs_mode="state" the
         readings are one row, so that ManiSkill can flatten the whole observation into one vector."""
-        readings = torch.from_numpy(self.readings[None].copy())
+        extra = {k: torch.from_numpy(v) for k, v in self._extra_arrays().items()}
+        if self.obs_mode == "state":
+            extra["readings"] = extra["readings"].reshape(1, -1)
+        return extra
+
+    def _extra_arrays(self) -> dict[str, np.ndarray]:
         return dict(
-            readings=readings.reshape(1, -1) if self.obs_mode == "state" else readings,
-            num_readings=torch.tensor([[min(self.num_readings, self.max_readings)]], dtype=torch.int32),
-            new_reading=torch.tensor([[self.new_reading]]),
-            reading_steps=torch.from_numpy(self.reading_steps[None].copy()),
-            steps=torch.tensor([[self.counts["steps"]]], dtype=torch.int32),
+            readings=self.readings[None].copy(),
+            num_readings=np.array([[min(self.num_readings, self.max_readings)]], np.int32),
+            new_reading=np.array([[self.new_reading]]),
+            reading_steps=self.reading_steps[None].copy(),
+            steps=np.array([[self.counts["steps"]]], np.int32),
         )
+
+    def step_arrays(self, action) -> tuple[dict, dict]:
+        """`step()` for obs_mode="state_dict" and reward_mode="none", the observation and info as numpy arrays
+        with the batch of one instead of tensors (the reward is 0, terminated False): ``BaseEnv.step``'s work
+        without the batched torch round trip, for ``wrappers.FastCPUGymWrapper``."""
+        if action is not None:
+            check_action(action)
+        self._step_action(action)
+        self._elapsed_steps += 1
+        info = dict(elapsed_steps=self._elapsed_steps.numpy().copy(), **self._info_arrays())
+        return dict(agent=self._agent_arrays(), extra=self._extra_arrays()), info

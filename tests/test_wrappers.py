@@ -81,14 +81,23 @@ def test_the_fast_cpu_wrapper_gives_what_maniskills_gives():
     kwargs = dict(object_ids=["025_mug"], noise="high", max_episode_steps=60)
     theirs = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
     ours = FlatObservations(FastCPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
-    first = theirs.reset(seed=3)
-    same(first, ours.reset(seed=3))
-    explorer, obs = TouchSeekingExplorer(seed=1), first[0]
-    for _ in range(60):
-        action = explorer.act(obs)
-        step = theirs.step(action)
-        same(step, ours.step(action))
-        obs = step[0]
-    assert int(obs["num_readings"]) > 0
+    assert ours.env._direct  # steps go straight to the env's step_arrays
+    rng, readings = np.random.default_rng(0), 0
+    for seed in (3, 4):  # two episodes, each to its time limit: the truncation and the reset after it too
+        first = theirs.reset(seed=seed)
+        same(first, ours.reset(seed=seed))
+        explorer, obs = TouchSeekingExplorer(seed=seed), first[0]
+        for _ in range(60):
+            action = explorer.act(obs) if rng.random() < 0.8 else int(rng.integers(12))
+            step = theirs.step(action)
+            same(step, ours.step(action))
+            obs = step[0]
+        assert step[3] is True  # truncated at the limit
+        readings += int(obs["num_readings"])
+    assert readings > 0
     theirs.close()
     ours.close()
+    # another wrapper between it and the env keeps its step on the way
+    wrapped = FastCPUGymWrapper(gym.Wrapper(gym.make("TactileRecognize-v0", **kwargs)))
+    assert not wrapped._direct
+    wrapped.close()
