@@ -60,13 +60,13 @@ def _unbatched(value):
 class FastCPUGymWrapper(CPUGymWrapper):
     """ManiSkill's ``CPUGymWrapper`` with the same values and types (``tests/test_wrappers.py`` compares
     them), faster: reset converts in one pass, and step, after a reset, goes straight to the env's
-    ``step_arrays`` (numpy, no batched tensors) and applies the time limit itself.  The tensors and their
+    ``step_unbatched`` (numpy, no batched tensors) and applies the time limit itself.  The tensors and their
     generic conversion took about half of an env step."""
 
     def __init__(self, env, **kwargs):
         super().__init__(env, **kwargs)
         base = env.unwrapped
-        self._direct = (hasattr(base, "step_arrays") and base.obs_mode == "state_dict" and base.reward_mode == "none"
+        self._direct = (hasattr(base, "step_unbatched") and base.obs_mode == "state_dict" and base.reward_mode == "none"
                         and not (self.record_metrics or self.ignore_terminations))
         self._max_steps = None
         layer = env
@@ -80,10 +80,8 @@ class FastCPUGymWrapper(CPUGymWrapper):
 
     def step(self, action):
         if self._direct and self._has_reset:
-            base = self.env.unwrapped
-            obs, info = base.step_arrays(action)
-            truncated = self._max_steps is not None and bool(base.elapsed_steps[0] >= self._max_steps)
-            return _unbatched(obs), 0.0, False, truncated, _unbatched(info)
+            obs, info = self.env.unwrapped.step_unbatched(action)
+            return obs, 0.0, False, self._max_steps is not None and info["elapsed_steps"] >= self._max_steps, info
         if self.record_metrics or self.ignore_terminations:
             return super().step(action)
         obs, reward, terminated, truncated, info = self.env.step(action)

@@ -163,6 +163,12 @@ def check_action(action: Any, names: tuple[str, ...] = ACTION_NAMES) -> int:
     return int(value)
 
 
+def _batched(values: dict) -> dict[str, torch.Tensor]:
+    """ManiSkill's batch of one: each array or Python scalar as a tensor with a leading axis of 1."""
+    return {k: torch.from_numpy(v[None]) if isinstance(v, np.ndarray) else torch.tensor([v])
+            for k, v in values.items()}
+
+
 @register_env("TactileRecognize-v0", max_episode_steps=2000)
 class TactileRecognizeEnv(BaseEnv):
     SUPPORTED_ROBOTS = ["disco_finger"]
@@ -708,31 +714,32 @@ class TactileRecognizeEnv(BaseEnv):
     def evaluate(self):
         # The env alone never names the object, so it neither succeeds nor fails: recognition and its
         # success belong to the learner (``tandem3d_ms.recognition`` sets info["success"] when it stops).
-        return {k: torch.from_numpy(v) for k, v in self._info_arrays().items()}
+        return _batched(self._info_values())
 
-    def _info_arrays(self) -> dict[str, np.ndarray]:
-        """`evaluate()`'s values as numpy arrays with the batch of one."""
+    def _info_values(self) -> dict:
+        """`evaluate()`'s values without the batch: Python scalars and numpy arrays, as ``CPUGymWrapper``
+        unbatches them."""
         info = dict(
-            success=np.array([False]),
-            fail=np.array([False]),
-            object_id=np.array([self.object_id], np.int64),
-            object_pose=self.object_pose[None].astype(np.float32),
-            true_readings=self.true_readings[None].copy(),
-            num_readings=np.array([self.num_readings], np.int64),
+            success=False,
+            fail=False,
+            object_id=int(self.object_id),
+            object_pose=self.object_pose.astype(np.float32),
+            true_readings=self.true_readings.copy(),
+            num_readings=int(self.num_readings),
         )
-        info.update({k: np.array([v]) for k, v in self.last_move.items()})
-        info.update({f"count_{k}": np.array([v]) for k, v in self.counts.items()})
+        info.update({k: bool(v) for k, v in self.last_move.items()})
+        info.update({f"count_{k}": int(v) for k, v in self.counts.items()})
         return info
 
     def _get_obs_agent(self):
         """The finger: its apex, the axis it points along and its pose (apex, quaternion w, x, y, z)."""
-        return {k: torch.from_numpy(v) for k, v in self._agent_arrays().items()}
+        return _batched(self._agent_values())
 
-    def _agent_arrays(self) -> dict[str, np.ndarray]:
+    def _agent_values(self) -> dict[str, np.ndarray]:
         return dict(
-            tip_pos=self.finger_pos[None].astype(np.float32),
-            tip_axis=self.tip_axis()[None].astype(np.float32),
-            finger_pose=self.finger_pose()[None].astype(np.float32),
+            tip_pos=self.finger_pos.astype(np.float32),
+            tip_axis=self.tip_axis().astype(np.float32),
+            finger_pose=self.finger_pose().astype(np.float32),
         )
 
     def _get_obs_extra(self, info: dict):
@@ -740,27 +747,28 @@ class TactileRecognizeEnv(BaseEnv):
         came (the step count, from 1, after its move), whether this step gave one, and the steps so far:
         how recent a reading is, which an unordered cloud cannot tell.  Under obs_mode="state" the
         readings are one row, so that ManiSkill can flatten the whole observation into one vector."""
-        extra = {k: torch.from_numpy(v) for k, v in self._extra_arrays().items()}
+        extra = _batched(self._extra_values())
         if self.obs_mode == "state":
             extra["readings"] = extra["readings"].reshape(1, -1)
         return extra
 
-    def _extra_arrays(self) -> dict[str, np.ndarray]:
+    def _extra_values(self) -> dict[str, np.ndarray]:
         return dict(
-            readings=self.readings[None].copy(),
-            num_readings=np.array([[min(self.num_readings, self.max_readings)]], np.int32),
-            new_reading=np.array([[self.new_reading]]),
-            reading_steps=self.reading_steps[None].copy(),
-            steps=np.array([[self.counts["steps"]]], np.int32),
+            readings=self.readings.copy(),
+            num_readings=np.array([min(self.num_readings, self.max_readings)], np.int32),
+            new_reading=np.array([self.new_reading], bool),
+            reading_steps=self.reading_steps.copy(),
+            steps=np.array([self.counts["steps"]], np.int32),
         )
 
-    def step_arrays(self, action) -> tuple[dict, dict]:
-        """`step()` for obs_mode="state_dict" and reward_mode="none", the observation and info as numpy arrays
-        with the batch of one instead of tensors (the reward is 0, terminated False): ``BaseEnv.step``'s work
-        without the batched torch round trip, for ``wrappers.FastCPUGymWrapper``."""
-        if action is not None:
-            check_action(action)
-        self._step_action(action)
+    def step_unbatched(self, action) -> tuple[dict, dict]:
+        """`step()` for obs_mode="state_dict" and reward_mode="none" (reward 0, never terminated), its
+        observation and info as ``CPUGymWrapper`` unbatches them, without the batched tensors in between:
+        ``BaseEnv.step``'s work for ``wrappers.FastCPUGymWrapper``."""
+        if action is None:
+            self._step_action(None)
+        else:
+            self._move(check_action(action))
         self._elapsed_steps += 1
-        info = dict(elapsed_steps=self._elapsed_steps.numpy().copy(), **self._info_arrays())
-        return dict(agent=self._agent_arrays(), extra=self._extra_arrays()), info
+        info = dict(elapsed_steps=int(self._elapsed_steps.numpy()[0]), **self._info_values())
+        return dict(agent=self._agent_values(), extra=self._extra_values()), info

@@ -81,7 +81,7 @@ def test_the_fast_cpu_wrapper_gives_what_maniskills_gives():
     kwargs = dict(object_ids=["025_mug"], noise="high", max_episode_steps=60)
     theirs = FlatObservations(CPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
     ours = FlatObservations(FastCPUGymWrapper(gym.make("TactileRecognize-v0", **kwargs)))
-    assert ours.env._direct  # steps go straight to the env's step_arrays
+    assert ours.env._direct  # steps go straight to the env's step_unbatched
     rng, readings = np.random.default_rng(0), 0
     for seed in (3, 4):  # two episodes, each to its time limit: the truncation and the reset after it too
         first = theirs.reset(seed=seed)
