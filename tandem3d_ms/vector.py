@@ -66,5 +66,8 @@ def make_vec_env(num_envs: int, env_id: str = "TactileRecognize-v0", asynchronou
         raise ValueError(f"num_envs={num_envs!r}; expected a positive integer")
     thunks = [_env_thunk(env_id, kwargs, wrap) for _ in range(num_envs)]
     if asynchronous:
-        return AsyncVectorEnv(thunks, context="forkserver", autoreset_mode=AutoresetMode.SAME_STEP)
+        # Observations go through the pipes with the infos: gymnasium's shared-memory copy of the readings took
+        # a third of a worker's step, pickling them with the info a tenth of that.
+        return AsyncVectorEnv(thunks, context="forkserver", autoreset_mode=AutoresetMode.SAME_STEP,
+                              shared_memory=False)
     return SyncVectorEnv(thunks, autoreset_mode=AutoresetMode.SAME_STEP)
