@@ -518,6 +518,15 @@ class TactileRecognizeEnv(BaseEnv):
                 self.object_assets[self.object_id].surface)
         return float(query.signed_distance(local[None])[0])
 
+    @staticmethod
+    def _finger_point(pos: np.ndarray, rot: np.ndarray, position) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reading of a contact at `position`: the finger-surface point nearest it and the object's outward
+        normal there, which is the finger's inward normal (workspace frame), and that point in the finger's
+        frame.  Derived from the finger's geometry, not PhysX's normal, whose sign convention differs between
+        convex and triangle-mesh contacts."""
+        surface_point, finger_normal = FINGER.project(rot.T @ (np.asarray(position, dtype=np.float64) - pos))
+        return pos + rot @ surface_point, -(rot @ finger_normal), surface_point
+
     def _query(self, pos: np.ndarray, rot: np.ndarray):
         """Place the finger and let PhysX report contacts: (least separation, touch contact or None)."""
         self.agent.teleport(pos, rot)
@@ -533,9 +542,21 @@ class TactileRecognizeEnv(BaseEnv):
             else:
                 continue
             for point in contact.points:
-                if BACKFACE_SEPARATION < point.separation < best:
-                    best, best_point = point.separation, (other, point.position)
-                elif point.separation <= BACKFACE_SEPARATION and deep is None:
+                separation = point.separation
+                if separation <= BACKFACE_SEPARATION and self.collision == "convex" and \
+                        other is self._object_entities[self.object_id]:
+                    # CoACD's parts overshoot the exact surface at rims (by 4-6 mm on an 8-sided cylinder),
+                    # where PhysX reports the finger deep in a part it has not reached on the object: the
+                    # exact surface decides.  Farther outside it than the tolerance: no contact; within it:
+                    # a touch, read below; deeper inside it: a penetration, as in mesh mode.
+                    distance = self._surface_distance(self._finger_point(pos, rot, point.position)[0])
+                    if distance < -CONVEX_READING_TOLERANCE:
+                        continue
+                    if distance <= CONVEX_READING_TOLERANCE:
+                        separation = TOUCH_SEPARATION
+                if BACKFACE_SEPARATION < separation < best:
+                    best, best_point = separation, (other, point.position)
+                elif separation <= BACKFACE_SEPARATION and deep is None:
                     # Checked poses start at most one sub-step into contact, so a deeper penetration is
                     # either a triangle seen from behind (the far side of a thin wall: mug, bowl), whose
                     # normal points away from the finger's axis, or a surface PhysX under-reported on
@@ -546,18 +567,13 @@ class TactileRecognizeEnv(BaseEnv):
                             not self._phantom(other, position):
                         deep = other
                     if deep is not None:
-                        deep_separation = min(deep_separation, float(point.separation))
+                        deep_separation = min(deep_separation, float(separation))
         if deep is not None and (best_point is None or best > TOUCH_SEPARATION):
             return min(best, deep_separation), ("table" if deep is self._table_entity else "object", None, None)
         if best > TOUCH_SEPARATION or best_point is None:
             return best, None
         other, position = best_point
-        # The reading is the finger-surface point nearest the contact, and the object's outward normal there
-        # is the finger's inward normal.  Derived from the finger's geometry (not PhysX's normal, whose
-        # sign convention differs between convex and triangle-mesh contacts).
-        local = rot.T @ (np.asarray(position, dtype=np.float64) - pos)
-        surface_point, finger_normal = FINGER.project(local)
-        finger_point, normal = pos + rot @ surface_point, -(rot @ finger_normal)
+        finger_point, normal, surface_point = self._finger_point(pos, rot, position)
         if other is self._table_entity:
             return best, ("table", finger_point, normal)
         if self.collision == "convex" and abs(self._surface_distance(finger_point)) > CONVEX_READING_TOLERANCE:

@@ -12,6 +12,7 @@ import trimesh
 from conftest import make_env, touching_rollout
 from tandem3d_ms.objects import (OBJECT_DIR_ENV, PACKAGED_OBJECT_DIR, YCB10, decompose, load_object_set,
                                  resolve_objects)
+from tandem3d_ms.tasks.tactile_recognize import CONVEX_READING_TOLERANCE
 from tandem3d_ms.viz import object_mesh_in_workspace
 
 # These tests build their fixtures from a folder of canonical meshes ($TANDEM3D_OBJECT_DIR, else the packaged ones).
@@ -250,13 +251,18 @@ def _press_over_rims(env, radius: float, presses: int):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("shape", ["cylinder-8", "cylinder-64", "box"])
+@pytest.mark.parametrize("shape", ["cylinder-8", "cylinder-64", "box", "sphere"])
 def test_convex_readings_lie_on_the_true_surface_and_the_finger_does_not_sink(tmp_path, monkeypatch, shape):
+    """Pressed straight down just inside a rim, where CoACD's parts overshoot the exact surface, every press
+    ends in a reading within 4 mm of the true surface (never blocked without one), the tip never in it."""
     import gymnasium as gym  # noqa: F401
 
     monkeypatch.setenv("TANDEM3D_CACHE_DIR", str(tmp_path / "cache"))
     if shape == "box":
         mesh, radius = _box((0.05, 0.05, 0.1)), 0.025
+    elif shape == "sphere":
+        mesh, radius = trimesh.creation.icosphere(subdivisions=2, radius=0.03), 0.03
+        mesh.apply_translation([0, 0, 0.03])
     else:
         radius = 0.02 if shape == "cylinder-8" else 0.04
         mesh = trimesh.creation.cylinder(radius=radius, height=0.1, sections=int(shape.split("-")[1]))
@@ -265,9 +271,7 @@ def test_convex_readings_lie_on_the_true_surface_and_the_finger_does_not_sink(tm
     env = make_env(object_ids=["thing"], object_dir=str(tmp_path / "objects"), collision="convex")
     presses = _press_over_rims(env, radius, 15)
     env.close()
-    readings = [r for r, _, _ in presses if r is not None]
-    assert len(readings) >= 12
     for reading, deepest, query in presses:
         assert deepest < 0.003  # the tip never more than 3 mm into the true surface
-        if reading is not None:
-            assert abs(float(query.signed_distance(reading[None, :3])[0])) < 0.004
+        assert reading is not None  # every press reads (none blocked above the rim without a reading)
+        assert abs(float(query.signed_distance(reading[None, :3])[0])) <= CONVEX_READING_TOLERANCE
