@@ -334,7 +334,8 @@ def test_wise_ft_keeps_the_share_that_stops_the_held_out_trajectories_best():
     state = SimpleNamespace(discriminator=net, extra=dict(start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}),
                             log=lambda **row: rows.append(row))
     # a held-out score that is best where the weights are 0.25 of the way from the start
-    scores = lambda: dict(val_success_rate=1.0, val_actions_mean=float(abs(net.weight.mean() - 0.25)) * 100)  # noqa: E731
+    def scores():
+        return dict(val_success_rate=1.0, val_actions_mean=abs(net.weight.detach().mean().item() - 0.25) * 100)
     share = interpolate(state, (0.0, 0.25, 0.5, 1.0), scores, 10, SimpleNamespace(elapsed=lambda: 0.0))
     assert share == 0.25 and state.extra["interpolation"] == 0.25
     assert torch.allclose(net.weight, torch.full_like(net.weight, 0.25))
