@@ -46,13 +46,11 @@ class FlatObservations(gym.ObservationWrapper):
 
 def _unbatched(value):
     """ManiSkill's ``common.unbatch(common.to_numpy(value))`` for this env's outputs (dicts of CPU tensors
-    or numpy arrays with a batch of one), in one pass: a one-element value becomes a Python scalar, others
-    lose the batch."""
+    with a batch of one), in one pass: a one-element tensor becomes a Python scalar, others lose the batch."""
     if isinstance(value, dict):
         return {k: _unbatched(v) for k, v in value.items()}
     if isinstance(value, torch.Tensor):
         value = value.numpy()
-    if isinstance(value, np.ndarray):
         return value.item() if value.shape == (1,) else value[0]
     return value
 

@@ -28,6 +28,11 @@ from tandem3d_ms.train.state import PhaseClock, TrainState, discriminator_step
 FAILURE_COST = 500.0  # held-out and validation score: mean #actions + this x failure rate (lower is better)
 
 
+def selection_score(success_rate: float, actions_mean: float) -> float:
+    """What model choices minimise (WiSE-FT share, PPO's best validation): #actions + FAILURE_COST x failures."""
+    return actions_mean + FAILURE_COST * (1.0 - success_rate)
+
+
 # ---------------------------------------------------------------------- shared pieces
 def env_kwargs(state: TrainState) -> dict:
     """The env's settings for every phase: noise, objects."""
@@ -442,21 +447,24 @@ def interpolate(state: TrainState, shares, scores, step: int, clock: PhaseClock)
     """WiSE-FT: the discriminator's weights set to share x fine-tuned + (1 - share) x start, for the share whose
     held-out score (#actions + FAILURE_COST x failure rate) is lowest; each share's score is logged."""
     start, tuned = state.extra["start"], {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
-    best = None
-    for share in shares:
+
+    def mix(share: float) -> None:
         state.discriminator.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device)
                                              if v.is_floating_point() else v for k, v in tuned.items()})
+
+    best = None
+    for share in shares:
+        mix(share)
         row = scores()
         state.log(phase="trajectories-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
                   interpolation=float(share), **row)
-        score = row["val_actions_mean"] + FAILURE_COST * (1.0 - row["val_success_rate"]) if row else 0.0
+        score = selection_score(row["val_success_rate"], row["val_actions_mean"]) if row else 0.0
         print(f"WiSE-FT share {share:.2f}: held out: success {row.get('val_success_rate', float('nan')):.3f}, "
               f"#actions {row.get('val_actions_mean', float('nan')):.1f}")
         if best is None or score < best[0]:
             best = (score, share)
     share = best[1]
-    state.discriminator.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device)
-                                         if v.is_floating_point() else v for k, v in tuned.items()})
+    mix(share)
     state.extra["interpolation"] = float(share)
     print(f"WiSE-FT: share {share:.2f} kept")
     return float(share)

@@ -24,9 +24,9 @@ import torch
 
 from tandem3d_ms.methods import method_spec, run_episodes
 from tandem3d_ms.seeds import training_seeds
-from tandem3d_ms.train.phases import (FAILURE_COST, DiscriminatorBatches, book_step, compute_threads, env_kwargs,
-                                      episode_stats, explorer_inputs, export, recognition_envs, send_discriminator,
-                                      set_lr)
+from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, env_kwargs,
+                                      episode_stats, explorer_inputs, export, recognition_envs, selection_score,
+                                      send_discriminator, set_lr)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 ROTATIONS = slice(6, 12)  # moves 6-11 turn the finger (``tasks.ACTION_NAMES``)
@@ -98,7 +98,7 @@ def validate(state: TrainState) -> dict:
     state.played("validation", seeds)
     success = float(np.mean([r["success"] for r in results]))
     actions = float(np.mean([r["actions"] for r in results]))
-    return dict(success_rate=success, actions_mean=actions, score=actions + FAILURE_COST * (1 - success))
+    return dict(success_rate=success, actions_mean=actions, score=selection_score(success, actions))
 
 
 def ppo(state: TrainState) -> None:

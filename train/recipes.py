@@ -244,7 +244,8 @@ def _all_in_one() -> Recipe:
     """The paper's All-in-one: one network of 12 moves and 10 guesses, imitation as in the paper recipe
     (a guess is labelled once the warm-started teacher discriminator is sure), no trajectory phase."""
     paper = _paper_recipe("low")
-    return dataclasses.replace(paper, name="all-in-one", all_in_one=True, noise_levels=None, trajectories=Trajectories(), ppo=PPO())
+    return dataclasses.replace(paper, name="all-in-one", all_in_one=True, noise_levels=None,
+                               trajectories=Trajectories(), ppo=PPO())
 
 
 PRESETS = {"low": _paper_recipe("low"), "high": _paper_recipe("high"), "smoke": _smoke(),

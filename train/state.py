@@ -35,8 +35,8 @@ from tandem3d_ms.train.recipes import Recipe, to_dict
 PROGRESS_FIELDS = ["phase", "iteration", "global_step", "wall_time", "steps_per_s", "episodes", "success_rate",
                    "episode_length", "episode_points", "disc_accuracy", "disc_loss", "policy_loss", "value_loss",
                    "entropy", "approx_kl", "clip_fraction", "explained_variance", "kl_to_start", "rotation_share",
-                   "learning_rate", "val_success_rate", "val_actions_mean", "interpolation", "time_env", "time_inference",
-                   "time_update", "time_discriminator", "time_validation"]
+                   "learning_rate", "val_success_rate", "val_actions_mean", "interpolation", "time_env",
+                   "time_inference", "time_update", "time_discriminator", "time_validation"]
 
 
 class CloudBuffer:
