@@ -60,6 +60,7 @@ ROTATION_STEP = np.deg2rad(15.0)
 TOUCH_SEPARATION = 1e-3  # a touch: PhysX separation at or below 1 mm
 SUBSTEP_DISPLACEMENT = 1e-3  # no finger point moves more than this between checked sub-poses
 FINGER_CONTACT_OFFSET = 0.02  # PhysX reports contacts (with their separation) within this distance
+NEAR_CONTACT_OFFSET = 0.004  # the same, for a query within this distance of a surface: a third of the cost
 OBJECT_CONTACT_OFFSET = 0.001
 BACKFACE_SEPARATION = -SUBSTEP_DISPLACEMENT
 PHANTOM_DISTANCE = 5e-3  # a deep contact whose point lies farther than this outside the true surface is ignored
@@ -279,6 +280,7 @@ class TactileRecognizeEnv(BaseEnv):
         # PhysX reports a pair within the sum of both shapes' offsets; the finger's alone sets the range
         # (the separation bound used to skip sub-poses), small on the objects keeps meshes cheap.
         self.agent.set_contact_offset(FINGER_CONTACT_OFFSET)
+        self._contact_offset = FINGER_CONTACT_OFFSET
         for actor in [self.table, *self.objects]:
             for shape in actor._objs[0].find_component_by_type(sapien.physx.PhysxRigidStaticComponent).collision_shapes:
                 shape.set_contact_offset(OBJECT_CONTACT_OFFSET)
@@ -458,7 +460,9 @@ class TactileRecognizeEnv(BaseEnv):
                 return n, None
             k += skip + 1
             pos, rot = self._subpose(move, k)
-            separation, contact = self._query(pos, rot)
+            separation, contact = self._query(pos, rot, near=bound < NEAR_CONTACT_OFFSET)
+            if separation <= TOUCH_SEPARATION and self._contact_offset != FINGER_CONTACT_OFFSET:
+                separation, contact = self._query(pos, rot)  # the touch read as a far query reads it
             if separation <= TOUCH_SEPARATION:
                 if k == 1 and contact[1] is None:
                     escaped = self._escape(move, n, separation)
@@ -527,12 +531,21 @@ class TactileRecognizeEnv(BaseEnv):
         surface_point, finger_normal = FINGER.project(rot.T @ (np.asarray(position, dtype=np.float64) - pos))
         return pos + rot @ surface_point, -(rot @ finger_normal), surface_point
 
-    def _query(self, pos: np.ndarray, rot: np.ndarray):
-        """Place the finger and let PhysX report contacts: (least separation, touch contact or None)."""
+    def _query(self, pos: np.ndarray, rot: np.ndarray, near: bool = False):
+        """Place the finger and let PhysX report contacts: (least separation, touch contact or None).
+
+        `near` (the last checked sub-pose lay within NEAR_CONTACT_OFFSET of a surface): PhysX reports contacts
+        only that far out, which costs about a third; a larger separation reads as NEAR_CONTACT_OFFSET.  A
+        near query that touches is asked again as a far one, whose contact points give the reading (the
+        near manifold's points differ by up to a millimetre), so no move and no reading changes."""
+        offset = NEAR_CONTACT_OFFSET if near else FINGER_CONTACT_OFFSET
+        if offset != self._contact_offset:
+            self.agent.set_contact_offset(offset)
+            self._contact_offset = offset
         self.agent.teleport(pos, rot)
         self._px.step()
         self.counts["physx_queries"] += 1
-        best, best_point, deep, deep_separation = FINGER_CONTACT_OFFSET, None, None, 0.0
+        best, best_point, deep, deep_separation = offset, None, None, 0.0
         for contact in self._px.get_contacts():
             e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
             if e0 is self._finger_entity:

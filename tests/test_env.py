@@ -329,6 +329,45 @@ def test_fast_path_check_equals_dense_substepping():
     assert moves >= 3000 and touches > 300
 
 
+def _touch_seeking_rollouts(near_queries: bool) -> list:
+    """Touch-seeking rollouts of 20 seeds, in one fresh process; without near queries every query reports
+    contacts out to FINGER_CONTACT_OFFSET."""
+    import tandem3d_ms  # noqa: F401
+    from tandem3d_ms.tasks import tactile_recognize
+
+    if not near_queries:
+        tactile_recognize.NEAR_CONTACT_OFFSET = tactile_recognize.FINGER_CONTACT_OFFSET
+    env = make_env()
+    out = []
+    for seed in range(20):
+        out.append([(np.asarray(o["finger_pose"]), bool(i["blocked"]), np.asarray(o["readings"]))
+                    for o, i in touching_rollout(env, seed, 160)])
+    env.close()
+    return out
+
+
+@pytest.mark.slow
+def test_near_queries_change_no_move_and_no_reading():
+    """Queries close to a surface report contacts only out to NEAR_CONTACT_OFFSET (cheaper): the same poses,
+    touches and readings as queries that report them out to FINGER_CONTACT_OFFSET, on >= 3,000 moves."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+        near = pool.submit(_touch_seeking_rollouts, True).result()
+    with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+        far = pool.submit(_touch_seeking_rollouts, False).result()
+    moves = touches = 0
+    for a, b in zip(near, far):
+        for (pose_a, blocked_a, readings_a), (pose_b, blocked_b, readings_b) in zip(a, b):
+            np.testing.assert_array_equal(pose_a, pose_b)
+            assert blocked_a == blocked_b
+            np.testing.assert_array_equal(readings_a, readings_b)
+            touches += int(blocked_a)
+            moves += 1
+    assert moves >= 3000 and touches > 300
+
+
 def test_missing_assets_name_the_download_command_and_variable(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match="download_asset ycb.*TANDEM3D_OBJECT_DIR"):
         gym.make("TactileRecognize-v0", object_ids=["025_mug"], object_dir=str(tmp_path))
