@@ -225,12 +225,15 @@ class TactileRecognizeEnv(BaseEnv):
     # ------------------------------------------------------------------ configuration
     @property
     def _default_sim_config(self):
-        # No dynamics that matter are integrated: PhysX steps only to generate contacts for teleported poses.
+        # No dynamics that matter are integrated: PhysX steps only to generate contacts for teleported poses,
+        # so the solver gets one iteration (contacts come before it; every query teleports the finger anew).
         # PCM (persistent contact manifolds) is on for the triangle mesh, as the shipped checkpoints were
         # trained; with convex parts it is off: its manifolds let the finger slip past a rim it teleports
         # onto and end inside the part with no reading (2 of 30 presses on a cylinder's rim; 0 without).
         return SimConfig(sim_freq=100, control_freq=100,
-                         scene_config=SceneConfig(gravity=np.zeros(3), enable_pcm=self.collision == "mesh"))
+                         scene_config=SceneConfig(gravity=np.zeros(3), enable_pcm=self.collision == "mesh",
+                                                  solver_position_iterations=1, solver_velocity_iterations=0,
+                                                  enable_friction_every_iteration=False))
 
     @property
     def _default_sensor_configs(self):
