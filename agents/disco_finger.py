@@ -148,6 +148,7 @@ class DiscoFinger(BaseAgent):
         self.finger_link = self.robot.links_map["finger"]
         self._articulation = self.robot._objs[0]  # CPU backend: one sapien articulation
         self.finger_component = self.finger_link._objs[0]
+        self._euler_of = (None, None)  # (rotation matrix, its joint angles): teleport()'s last conversion
         for link in self.robot.links:
             link.disable_gravity = True
 
@@ -158,9 +159,11 @@ class DiscoFinger(BaseAgent):
 
     def teleport(self, apex: np.ndarray, rotation: np.ndarray) -> None:
         """Place the apex at `apex` (workspace frame) with the finger frame rotated by the 3x3 `rotation`."""
+        if self._euler_of[0] is not rotation:  # a translation keeps the rotation matrix object
+            self._euler_of = (rotation, euler_xyz(rotation))
         qpos = np.empty(6, dtype=np.float32)
         qpos[:3] = apex
-        qpos[3:] = euler_xyz(rotation)
+        qpos[3:] = self._euler_of[1]
         self._articulation.set_qpos(qpos)
         self._articulation.set_qvel(ZERO_QVEL)
 

@@ -55,6 +55,10 @@ from tandem3d_ms.objects import YCB10, resolve_objects
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "+roll", "-roll", "+pitch", "-pitch", "+yaw", "-yaw")
 WORKSPACE_LOW = np.array([-0.15, -0.15, 0.0])  # z: the unshifted table top; the episode's floor: workspace_low()
 WORKSPACE_HIGH = np.array([0.15, 0.15, 0.35])
+# The box's bounds as floats with the 1e-9 slack of its checks: a move's end is checked every step.
+_X_LOW, _Y_LOW, _X_HIGH, _Y_HIGH, _Z_HIGH = (float(WORKSPACE_LOW[0]) - 1e-9, float(WORKSPACE_LOW[1]) - 1e-9,
+                                             float(WORKSPACE_HIGH[0]) + 1e-9, float(WORKSPACE_HIGH[1]) + 1e-9,
+                                             float(WORKSPACE_HIGH[2]) + 1e-9)
 TRANSLATION_STEP = 0.01
 ROTATION_STEP = np.deg2rad(15.0)
 TOUCH_SEPARATION = 1e-3  # a touch: PhysX separation at or below 1 mm
@@ -284,6 +288,7 @@ class TactileRecognizeEnv(BaseEnv):
         # (the separation bound used to skip sub-poses), small on the objects keeps meshes cheap.
         self.agent.set_contact_offset(FINGER_CONTACT_OFFSET)
         self._contact_offset = FINGER_CONTACT_OFFSET
+        self._quat_of = (None, None)  # (rotation matrix, its quaternion): finger_pose()'s last answer
         for actor in [self.table, *self.objects]:
             for shape in actor._objs[0].find_component_by_type(sapien.physx.PhysxRigidStaticComponent).collision_shapes:
                 shape.set_contact_offset(OBJECT_CONTACT_OFFSET)
@@ -429,7 +434,9 @@ class TactileRecognizeEnv(BaseEnv):
                      touched_table=False, fake_reading=False)
         reading = None
         end_pos, _ = self._subpose(move, n)
-        if np.any(end_pos < self.workspace_low() - 1e-9) or np.any(end_pos > WORKSPACE_HIGH + 1e-9):
+        x, y, z = end_pos
+        if not (_X_LOW <= x <= _X_HIGH and _Y_LOW <= y <= _Y_HIGH and
+                self.table_shift - TRANSLATION_STEP - 1e-9 <= z <= _Z_HIGH):  # the end leaves the box
             flags["out_of_bounds"] = True
             last_free, contact = 0, None
         else:
@@ -741,7 +748,9 @@ class TactileRecognizeEnv(BaseEnv):
 
     def finger_pose(self) -> np.ndarray:
         """Apex position and orientation quaternion (w, x, y, z), workspace frame."""
-        return np.concatenate([self.finger_pos, quat_wxyz(self.finger_rot)])
+        if self._quat_of[0] is not self.finger_rot:  # a translation keeps the rotation matrix object
+            self._quat_of = (self.finger_rot, quat_wxyz(self.finger_rot))
+        return np.concatenate([self.finger_pos, self._quat_of[1]])
 
     def evaluate(self):
         # The env alone never names the object, so it neither succeeds nor fails: recognition and its

@@ -450,24 +450,30 @@ def test_a_finger_already_inside_the_object_is_let_out(env, monkeypatch):
 @requires_objects
 def test_a_deep_contact_made_up_by_physx_does_not_hold_the_finger(env, monkeypatch):
     """Beside the potted meat can, under its lid's rim, PhysX reports a 33 mm deep contact whose point lies
-    26 mm outside the can: it blocked every move away (the finger pressed there for the rest of the
-    episode).  Contacts whose point lies outside the true surface are ignored; the finger backs off."""
-    moved = {}
-    for trust_physx in (True, False):
+    26 mm outside the can, when it reports contacts out to FINGER_CONTACT_OFFSET: it blocked every move away
+    (the finger pressed there for the rest of the episode).  Contacts whose point lies outside the true
+    surface are ignored; the finger backs off.  A near query (out to NEAR_CONTACT_OFFSET) does not see it."""
+    from tandem3d_ms.tasks import tactile_recognize
+
+    moved, blocked = {}, {}
+    for case in ("far, trusting PhysX", "far", "near"):
         env.reset(seed=10, options={"object_name": "010_potted_meat_can"})
         base = env.unwrapped
-        if trust_physx:
+        if case.startswith("far"):
+            monkeypatch.setattr(tactile_recognize, "NEAR_CONTACT_OFFSET", tactile_recognize.FINGER_CONTACT_OFFSET)
+        if case == "far, trusting PhysX":
             monkeypatch.setattr(base, "_phantom", lambda *args: False)
         base.finger_pos = np.array([-0.038, -0.027, 0.063])  # where a contour-following episode came to press
         base.agent.teleport(base.finger_pos, base.finger_rot)
         base._separation_bound = 0.0
         start = base.finger_pos.copy()
         _, _, _, _, info = env.step(1)  # -x: away from the can's side
-        moved[trust_physx] = base.finger_pos - start
+        moved[case], blocked[case] = base.finger_pos - start, info["blocked"]
         monkeypatch.undo()
-    assert np.allclose(moved[True], 0.0)  # PhysX's contact alone: stuck
-    np.testing.assert_allclose(moved[False], [-TRANSLATION_STEP, 0, 0], atol=1e-9)
-    assert not info["blocked"]
+    assert np.allclose(moved["far, trusting PhysX"], 0.0) and blocked["far, trusting PhysX"]  # stuck
+    for case in ("far", "near"):
+        np.testing.assert_allclose(moved[case], [-TRANSLATION_STEP, 0, 0], atol=1e-9)
+        assert not blocked[case]
 
 
 @requires_objects
