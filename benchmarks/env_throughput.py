@@ -7,7 +7,7 @@ Workloads (single process unless said):
   2 workers      AsyncVectorEnv with 2 processes, random actions
 Prints one JSON line per measurement and a summary with the ratio ours / PyBullet.
 
-usage: python benchmarks/env_throughput.py [--object 025_mug] [--steps 5000] [--repeats 5] [--pybullet-ref PATH]
+usage: python benchmarks/env_throughput.py [--object 025_mug] [--steps 20000] [--repeats 5] [--pybullet-ref PATH]
 The object folder is $TANDEM3D_OBJECT_DIR; PATH defaults to $TANDEM3D_PYBULLET_REF.
 """
 from __future__ import annotations
@@ -84,7 +84,7 @@ def run_pybullet(ref: Path, mesh: Path, steps: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--object", default="025_mug")
-    parser.add_argument("--steps", type=int, default=5000)
+    parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--pybullet-ref", default=os.environ.get("TANDEM3D_PYBULLET_REF"))
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()

@@ -29,18 +29,22 @@ def farthest_point_sample(xyz: torch.Tensor, mask: torch.Tensor, ratio: float) -
     count = mask.sum(1)
     wanted = torch.where(count > 0, torch.ceil(count * ratio).long().clamp(min=1), torch.zeros_like(count))
     m = max(int(wanted.max()), 1)
-    batch = torch.arange(xyz.shape[0], device=xyz.device)
     centroid = (xyz * mask[..., None]).sum(1) / count.clamp(min=1)[:, None]
     far = torch.full_like(mask, False, dtype=torch.float32).masked_fill(~mask, -1.0)
     distance = torch.where(mask, (xyz - centroid[:, None]).norm(dim=-1), far)
-    index = torch.zeros(xyz.shape[0], m, dtype=torch.long, device=xyz.device)
-    nearest = torch.where(mask, torch.full_like(distance, math.inf), torch.full_like(distance, -1.0))
-    current = distance.argmax(1)
+    # The loop runs in numpy on the pairwise distances (the same float32 norms a per-step torch loop takes):
+    # its m small steps cost a few microseconds each there, against tens in torch.
+    pairwise = (xyz[:, :, None] - xyz[:, None, :]).norm(dim=-1).detach().cpu().numpy()
+    valid = mask.cpu().numpy()
+    rows = np.arange(xyz.shape[0])
+    index = np.zeros((xyz.shape[0], m), dtype=np.int64)
+    nearest = np.where(valid, np.float32(np.inf), np.float32(-1.0))
+    current = distance.argmax(1).cpu().numpy()
     for i in range(m):
         index[:, i] = current
-        step = (xyz - xyz[batch, current][:, None]).norm(dim=-1)
-        nearest = torch.where(mask, torch.minimum(nearest, step), nearest)
+        nearest = np.where(valid, np.minimum(nearest, pairwise[rows, current]), nearest)
         current = nearest.argmax(1)
+    index = torch.from_numpy(index).to(xyz.device)
     sample_mask = torch.arange(m, device=xyz.device)[None] < wanted[:, None]
     return index, sample_mask
 

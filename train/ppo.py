@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from tandem3d_ms.methods import method_spec, run_episodes
+from tandem3d_ms.models import trim
 from tandem3d_ms.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, env_kwargs,
                                       episode_stats, explorer_inputs, export, recognition_envs, selection_score,
@@ -189,7 +190,11 @@ def ppo(state: TrainState) -> None:
             b_points, b_mask, b_actions = flat(points_buf), flat(mask_buf), flat(actions)
             b_logprobs, b_advantages, b_returns, b_values = flat(logprobs), flat(advantages), flat(returns), flat(values)
 
-            # -- update
+            # -- update (the start policy's log-probabilities, for the KL to it, once per batch)
+            with torch.no_grad():
+                b_start_logp = torch.cat([torch.log_softmax(policy(
+                    start_policy, *trim(b_points[begin:begin + minibatch], b_mask[begin:begin + minibatch]), True,
+                    cfg.mask_rotations)[0], -1) for begin in range(0, batch_size, minibatch)])
             kls, clip_fractions, kls_to_start = [], [], []
             stop = False
             for _ in range(cfg.update_epochs):
@@ -205,13 +210,12 @@ def ppo(state: TrainState) -> None:
                         log_ratio = new_logprob - b_logprobs[index]
                         kls.append(float(((log_ratio.exp() - 1) - log_ratio).mean()))
                         clip_fractions.append(float(((log_ratio.exp() - 1).abs() > cfg.clip_coef).float().mean()))
-                        start_logits = policy(start_policy, points, mask, True, cfg.mask_rotations)[0]
                     adv = b_advantages[index]
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                     loss, policy_loss, value_loss, entropy = ppo_loss(
                         new_logprob, b_logprobs[index], adv, value, b_returns[index], dist.entropy(), cfg.clip_coef,
                         cfg.ent_coef, cfg.vf_coef, b_values[index] if cfg.clip_vloss else None)
-                    start_logp = torch.log_softmax(start_logits, -1)
+                    start_logp = b_start_logp[index]
                     kl_to_start = (start_logp.exp() * (start_logp - torch.log_softmax(logits, -1))).sum(-1).mean()
                     kls_to_start.append(float(kl_to_start.detach()))
                     if warmup:  # the critic alone
