@@ -368,6 +368,46 @@ def test_near_queries_change_no_move_and_no_reading():
     assert moves >= 3000 and touches > 300
 
 
+def _rollouts_after(contour_episodes: int) -> list:
+    """In one fresh process: `contour_episodes` noise-free contour episodes in another env (closed after),
+    then touch-seeking rollouts of 10 seeds in a new env; their poses and readings."""
+    import tandem3d_ms  # noqa: F401
+    from tandem3d_ms.explorers import ContourExplorer
+
+    if contour_episodes:
+        other = make_env(noise="none")
+        for seed in range(contour_episodes):
+            explorer = ContourExplorer(seed=seed)
+            obs, _ = other.reset(seed=2**31 + seed)
+            for _ in range(150):
+                obs, *_ = other.step(explorer.act(obs))
+        other.close()
+    env = make_env()
+    out = [[(np.asarray(o["finger_pose"]), np.asarray(o["readings"])) for o, _ in touching_rollout(env, seed, 160)]
+           for seed in range(10)]
+    env.close()
+    return out
+
+
+@pytest.mark.slow
+def test_readings_do_not_depend_on_what_ran_before_in_the_process():
+    """The same moves give the same readings in a fresh process and after other episodes in that process."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    runs = []
+    for before in (0, 3):
+        with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+            runs.append(pool.submit(_rollouts_after, before).result())
+    readings = 0
+    for a, b in zip(*runs):
+        for (pose_a, readings_a), (pose_b, readings_b) in zip(a, b):
+            np.testing.assert_array_equal(pose_a, pose_b)
+            np.testing.assert_array_equal(readings_a, readings_b)
+        readings += int(np.any(a[-1][1] != 0, axis=1).sum())
+    assert readings > 100
+
+
 def test_missing_assets_name_the_download_command_and_variable(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match="download_asset ycb.*TANDEM3D_OBJECT_DIR"):
         gym.make("TactileRecognize-v0", object_ids=["025_mug"], object_dir=str(tmp_path))
