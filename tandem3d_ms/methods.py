@@ -15,8 +15,8 @@ tandem3d       the TANDEM3D explorer                 the co-trained TANDEM3D dis
 =============  ====================================  ============================================
 
 Weights live in ``assets/checkpoints/<method>_<noise>.pt``; Edge-ICP needs none.  PPO-ICP's file holds the
-TANDEM3D explorer (the same weights as ``tandem3d_<noise>.pt``'s explorer; the discriminator in it is the one
-TANDEM3D shipped with before its discriminator was fine-tuned, and ICP does not read it).
+TANDEM3D explorer (the same weights as ``tandem3d_<noise>.pt``'s explorer; ``ppo-icp_low.pt`` is a copy of
+``tandem3d_low.pt``, and in ``ppo-icp_high.pt`` the discriminator is an older one; ICP reads neither).
 """
 from __future__ import annotations
 
