@@ -192,9 +192,11 @@ def ppo(state: TrainState) -> None:
 
             # -- update (the start policy's log-probabilities, for the KL to it, once per batch)
             with torch.no_grad():
-                b_start_logp = torch.cat([torch.log_softmax(policy(
-                    start_policy, *trim(b_points[begin:begin + minibatch], b_mask[begin:begin + minibatch]), True,
-                    cfg.mask_rotations)[0], -1) for begin in range(0, batch_size, minibatch)])
+                chunks = [trim(b_points[i:i + minibatch], b_mask[i:i + minibatch])
+                          for i in range(0, batch_size, minibatch)]
+                start_logits = [policy(start_policy, points, mask, True, cfg.mask_rotations)[0]
+                                for points, mask in chunks]
+                b_start_logp = torch.log_softmax(torch.cat(start_logits), -1)
             kls, clip_fractions, kls_to_start = [], [], []
             stop = False
             for _ in range(cfg.update_epochs):
