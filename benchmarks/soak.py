@@ -19,8 +19,6 @@ import os
 import time
 
 import numpy as np
-import trimesh
-from scipy.spatial.transform import Rotation
 
 
 def resident_mb() -> float:
@@ -47,11 +45,6 @@ def random_walk(steps: int, episode: int) -> dict:
                 rss_mb_end=round(end, 1), ratio=round(end / first, 4), seconds=round(time.perf_counter() - start, 1))
 
 
-def to_object_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """Workspace points (N, 3) in the frame of an object at pose (x, y, z, qw, qx, qy, qz)."""
-    return Rotation.from_quat(pose[[4, 5, 6, 3]]).inv().apply(points - pose[:3])
-
-
 def touch_seeking(steps: int, episode: int) -> dict:
     from tandem3d_ms.agents.disco_finger import FINGER
     from tandem3d_ms.explorers import TouchSeekingExplorer
@@ -60,25 +53,23 @@ def touch_seeking(steps: int, episode: int) -> dict:
     env = make_cpu_env(noise="none", max_episode_steps=10**9)
     base = env.unwrapped
     finger_points, _ = FINGER.sample_sensing_surface(np.random.default_rng(0), 64)
-    queries: dict[int, trimesh.proximity.ProximityQuery] = {}
     reading_errors, depths = [], []
     start = time.perf_counter()
     for index in range(steps // episode):
         explorer = TouchSeekingExplorer(seed=index)
         obs, info = env.reset(seed=2**31 + index)
-        object_id, pose = int(info["object_id"]), np.asarray(info["object_pose"], np.float64)
         rests, readings = [], []
         for _ in range(episode):
             obs, _, _, _, info = env.step(explorer.act(obs))
             rests.append(base.finger_pos + finger_points @ base.finger_rot.T)
             if obs["new_reading"]:  # the newest of the kept readings (oldest first)
                 readings.append(np.asarray(info["true_readings"])[int(obs["num_readings"]) - 1, :3])
-        query = queries.setdefault(object_id, trimesh.proximity.ProximityQuery(base.object_assets[object_id].surface))
+        query = base.surface_query()
         if readings:
-            reading_errors.append(np.abs(query.signed_distance(to_object_frame(np.array(readings), pose))))
-        local = to_object_frame(np.concatenate(rests), pose)
+            reading_errors.append(np.abs(query.signed_distance(base.object_frame(np.array(readings)))))
+        local = base.object_frame(np.concatenate(rests))
         depth = np.full(len(local), -np.inf)  # the depth of points outside is not needed: -inf
-        inside = base.object_assets[object_id].surface.contains(local)
+        inside = base.object_assets[base.object_id].surface.contains(local)
         if inside.any():
             depth[inside] = query.signed_distance(local[inside])
         depths.append(depth.reshape(episode, -1).max(1))

@@ -53,9 +53,9 @@ from tandem3d_ms.noise import NoiseModel, check_noise_levels, make_noise
 from tandem3d_ms.objects import YCB10, resolve_objects
 
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "+roll", "-roll", "+pitch", "-pitch", "+yaw", "-yaw")
-WORKSPACE_LOW = np.array([-0.15, -0.15, 0.0])  # z: the unshifted table top; the episode's floor: workspace_low()
+WORKSPACE_LOW = np.array([-0.15, -0.15, 0.0])  # z: the unshifted table top; the episode's floor: _in_workspace()
 WORKSPACE_HIGH = np.array([0.15, 0.15, 0.35])
-# The box's bounds as floats with the 1e-9 slack of its checks: a move's end is checked every step.
+# The box's bounds as floats with the 1e-9 slack of _in_workspace().
 _X_LOW, _Y_LOW, _X_HIGH, _Y_HIGH, _Z_HIGH = (float(WORKSPACE_LOW[0]) - 1e-9, float(WORKSPACE_LOW[1]) - 1e-9,
                                              float(WORKSPACE_HIGH[0]) + 1e-9, float(WORKSPACE_HIGH[1]) + 1e-9,
                                              float(WORKSPACE_HIGH[2]) + 1e-9)
@@ -421,12 +421,15 @@ class TactileRecognizeEnv(BaseEnv):
             return self.finger_pos + self._lattice.offsets[move][k], self.finger_rot
         return self.finger_pos, self._lattice.rotations[move - 6][k] @ self.finger_rot
 
-    def workspace_low(self) -> np.ndarray:
-        """The box's lower corner.  Its floor is the table, which moves with the episode's table shift (a
-        fixed floor at z = 0 kept the tip off the bottom of the bowl on a lowered table, and the finger went
-        down for the rest of the episode): a move down is collision-checked a full step below the table top,
-        so the table, not the box, stops it, as a touch (`touched_table`)."""
-        return np.array([WORKSPACE_LOW[0], WORKSPACE_LOW[1], self.table_shift - TRANSLATION_STEP])
+    def _in_workspace(self, position: np.ndarray) -> bool:
+        """Whether `position` lies in the box (WORKSPACE_LOW to WORKSPACE_HIGH, 1e-9 slack).  Its floor is the
+        table, which moves with the episode's table shift (a fixed floor at z = 0 kept the tip off the bottom
+        of the bowl on a lowered table, and the finger went down for the rest of the episode): a move down is
+        collision-checked a full step below the table top, so the table, not the box, stops it, as a touch
+        (`touched_table`).  On scalars: a move's end is checked every step."""
+        x, y, z = position
+        return (_X_LOW <= x <= _X_HIGH and _Y_LOW <= y <= _Y_HIGH and
+                self.table_shift - TRANSLATION_STEP - 1e-9 <= z <= _Z_HIGH)
 
     def _move(self, move: int) -> None:
         n = self._lattice.count(move)
@@ -434,9 +437,7 @@ class TactileRecognizeEnv(BaseEnv):
                      touched_table=False, fake_reading=False)
         reading = None
         end_pos, _ = self._subpose(move, n)
-        x, y, z = end_pos
-        if not (_X_LOW <= x <= _X_HIGH and _Y_LOW <= y <= _Y_HIGH and
-                self.table_shift - TRANSLATION_STEP - 1e-9 <= z <= _Z_HIGH):  # the end leaves the box
+        if not self._in_workspace(end_pos):
             flags["out_of_bounds"] = True
             last_free, contact = 0, None
         else:
@@ -471,8 +472,6 @@ class TactileRecognizeEnv(BaseEnv):
             k += skip + 1
             pos, rot = self._subpose(move, k)
             separation, contact = self._query(pos, rot, near=bound < NEAR_CONTACT_OFFSET)
-            if separation <= TOUCH_SEPARATION and self._contact_offset != FINGER_CONTACT_OFFSET:
-                separation, contact = self._query(pos, rot)  # the touch read as a far query reads it
             if separation <= TOUCH_SEPARATION:
                 if k == 1 and contact[1] is None:
                     escaped = self._escape(move, n, separation)
@@ -522,15 +521,22 @@ class TactileRecognizeEnv(BaseEnv):
             return False
         return self._surface_distance(position) < -PHANTOM_DISTANCE
 
-    def _surface_distance(self, position: np.ndarray) -> float:
-        """Signed distance of a workspace point to the episode object's exact surface (trimesh: > 0 inside)."""
+    def object_frame(self, points: np.ndarray) -> np.ndarray:
+        """Workspace points (..., 3) in the episode object's frame (that of its mesh file, scaled)."""
         pose = self.object_pose
-        local = Rotation.from_quat(pose[[4, 5, 6, 3]]).inv().apply(np.asarray(position) - pose[:3])
+        return Rotation.from_quat(pose[[4, 5, 6, 3]]).inv().apply(np.asarray(points) - pose[:3])
+
+    def surface_query(self) -> trimesh.proximity.ProximityQuery:
+        """trimesh's proximity queries on the episode object's exact surface (object frame), built once each."""
         query = self._surface_queries.get(self.object_id)
         if query is None:
             query = self._surface_queries[self.object_id] = trimesh.proximity.ProximityQuery(
                 self.object_assets[self.object_id].surface)
-        return float(query.signed_distance(local[None])[0])
+        return query
+
+    def _surface_distance(self, position: np.ndarray) -> float:
+        """Signed distance of a workspace point to the episode object's exact surface (trimesh: > 0 inside)."""
+        return float(self.surface_query().signed_distance(self.object_frame(position)[None])[0])
 
     @staticmethod
     def _finger_point(pos: np.ndarray, rot: np.ndarray, position) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -548,7 +554,13 @@ class TactileRecognizeEnv(BaseEnv):
         only that far out, which costs about a third; a larger separation reads as NEAR_CONTACT_OFFSET.  A
         near query that touches is asked again as a far one, whose contact points give the reading (the
         near manifold's points differ by up to a millimetre), so no move and no reading changes."""
-        offset = NEAR_CONTACT_OFFSET if near else FINGER_CONTACT_OFFSET
+        separation, contact = self._contacts(pos, rot, NEAR_CONTACT_OFFSET if near else FINGER_CONTACT_OFFSET)
+        if separation <= TOUCH_SEPARATION and self._contact_offset != FINGER_CONTACT_OFFSET:
+            return self._contacts(pos, rot, FINGER_CONTACT_OFFSET)
+        return separation, contact
+
+    def _contacts(self, pos: np.ndarray, rot: np.ndarray, offset: float):
+        """`_query`'s one PhysX step with the finger's contact offset set to `offset`."""
         if offset != self._contact_offset:
             self.agent.set_contact_offset(offset)
             self._contact_offset = offset
