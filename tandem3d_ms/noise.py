@@ -79,6 +79,36 @@ def make_noise(noise: str | NoiseModel | dict | None = "none", contact_prob: flo
                       model.localization_mean if localization_mean is None else localization_mean)
 
 
+def displace_readings(rng: np.random.Generator, readings: np.ndarray, localization_mean: np.ndarray,
+                      geometry: FingerGeometry = FINGER, step: float = 1e-3) -> np.ndarray:
+    """Readings (n, 6) that were taken, moved as localisation noise of mean `localization_mean` (n,) moves a
+    reading: along the finger surface, the normal re-derived there (``NoiseModel.displace``).
+
+    A stored reading does not keep the finger's pose, so the finger is taken upright (its axis along +z, as
+    the explorer holds it unless it rotates): a reading whose object normal points up lies on the tip's
+    hemisphere, where the normal fixes the contact; any other on the sensing cylinder, at a height drawn
+    uniformly along it.  `step` is the walk's step (``FingerGeometry.walk``).
+    """
+    readings = np.asarray(readings, dtype=np.float64)
+    mean = np.broadcast_to(np.asarray(localization_mean, dtype=np.float64), (len(readings),))
+    if np.any(mean < 0):
+        raise ValueError(f"localization_mean={mean.min()!r}; expected metres >= 0")
+    point, normal = readings[:, :3], readings[:, 3:]
+    finger_normal = -normal / np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
+    on_tip = finger_normal[:, 2] < -1e-3
+    side = finger_normal.copy()
+    side[:, 2] = 0.0
+    side /= np.maximum(np.linalg.norm(side, axis=-1, keepdims=True), 1e-12)
+    r = geometry.radius
+    local = np.where(on_tip[:, None], np.array([0.0, 0.0, r]) + r * finger_normal, r * side)
+    local[~on_tip, 2] = rng.uniform(r, geometry.sensing_top, int((~on_tip).sum()))
+    apex = point - local
+    distance = rng.rayleigh(np.maximum(mean, 1e-12) / np.sqrt(np.pi / 2.0))  # Rayleigh of that mean
+    distance = np.where(mean > 0, distance, 0.0)
+    moved, moved_normal = geometry.walk(local, rng.normal(size=(len(readings), 3)), distance, step=step)
+    return np.concatenate([apex + moved, -moved_normal], axis=-1)
+
+
 def check_noise_levels(levels) -> tuple[float, float, float] | None:
     """The env's `noise_levels` (share of episodes, highest contact probability, highest localisation mean in
     metres), or None; refused with a clear error when malformed."""

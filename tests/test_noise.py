@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from conftest import make_env, requires_objects, touching_rollout
 from tandem3d_ms.agents import FINGER
-from tandem3d_ms.noise import NOISE_PRESETS, NoiseModel, make_noise
+from tandem3d_ms.noise import NOISE_PRESETS, NoiseModel, displace_readings, make_noise
 
 
 def test_presets_match_the_paper():
@@ -59,6 +59,27 @@ def test_localisation_noise_moves_readings_by_the_given_mean_along_the_finger(rn
     # Straight-line distance: a hair below the along-surface distance, and clamping at the sensing edge.
     assert abs(shifts.mean() - mean) < 0.06 * mean, shifts.mean()
     assert shifts.std() > 0.3 * mean  # a distribution, not a constant
+
+
+def test_stored_readings_are_displaced_along_an_upright_finger_by_the_given_mean(rng):
+    n, mean = 4000, 0.004
+    top = np.tile([0.1, 0.2, 0.05, 0.0, 0.0, 1.0], (n, 1))  # a reading on a face looking up: the tip touched it
+    moved = displace_readings(rng, top, np.full(n, mean))
+    centre = top[0, :3] + [0.0, 0.0, FINGER.radius]  # the tip hemisphere's centre
+    np.testing.assert_allclose(np.linalg.norm(moved[:, :3] - centre, axis=1), FINGER.radius, atol=1e-9)
+    np.testing.assert_allclose(moved[:, 3:], -(moved[:, :3] - centre) / FINGER.radius, atol=1e-9)  # re-derived
+    along = FINGER.radius * np.arccos(np.clip(moved[:, 5], -1.0, 1.0))  # the arc walked on the hemisphere
+    assert abs(along.mean() - mean) < 0.04 * mean, along.mean()
+    assert along.std() > 0.3 * mean
+    side = np.tile([0.1, 0.2, 0.05, 1.0, 0.0, 0.0], (n, 1))  # a side face: the sensing cylinder touched it
+    moved = displace_readings(rng, side, np.full(n, mean))
+    above = moved[:, 2] > side[0, 2] + 1e-9  # moved up from the contact: still on the cylinder
+    assert 0.3 < above.mean() < 0.7
+    axis = side[0, :2] + [FINGER.radius, 0.0]  # the finger's axis, behind the side face's normal
+    np.testing.assert_allclose(np.linalg.norm(moved[above, :2] - axis, axis=1), FINGER.radius, atol=1e-6)
+    np.testing.assert_array_equal(displace_readings(rng, top, np.zeros(n)), top)  # no noise, no move
+    with pytest.raises(ValueError, match="localization_mean"):
+        displace_readings(rng, top, np.full(n, -0.001))
 
 
 def test_contact_noise_rate_matches_its_probability(rng):

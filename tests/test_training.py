@@ -19,7 +19,7 @@ from tandem3d_ms.seeds import BLOCK, EVAL_SEEDS, PHASES, TRAIN_SEEDS, check_eval
 from tandem3d_ms.train.recipes import PRESETS, check, preset
 
 TRAIN = [sys.executable, "-W", "ignore", "-m", "tandem3d_ms.cli", "train"]
-PHASE_NAMES = ["demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo"]
+PHASE_NAMES = ["demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo", "noise_fine_tune"]
 # The seed block each recorded phase plays from (the trainer's own phase name -> ``seeds.PHASES`` block).
 SEED_BLOCKS = {"demonstrations": "demonstrations", "dagger": "dagger", "ppo": "ppo", "trajectories": "trajectories",
                "held-out": "held-out", "validation": "validation"}
@@ -62,7 +62,7 @@ def test_every_phase_of_every_recipe_plays_training_seeds(name):
                  dagger=recipe.dagger.rounds * 10_000,  # each round's seeds start 10,000 after the last's
                  ppo=recipe.ppo.total_timesteps // batch * batch,  # at most one episode per step
                  trajectories=recipe.trajectories.episodes, **{"held-out": recipe.trajectories.val_episodes},
-                 validation=recipe.ppo.validation_episodes)
+                 validation=max(recipe.ppo.validation_episodes, recipe.noise_fine_tune.validation_episodes))
     played = [training_seeds(phase, recipe.seed, count) for phase, count in sizes.items()]
     for seeds in played:
         assert seeds.start >= 2**31 and seeds.stop <= 2**32
@@ -373,4 +373,64 @@ def test_jitter_moves_readings_along_the_surface_and_only_where_asked(tmp_path):
     assert 0.002 < step.norm(dim=-1).mean() < 0.0075  # means drawn up to 10 mm: about 5 mm on average
     recipe.trajectories.jitter = -0.001
     with pytest.raises(ValueError, match="trajectories.jitter"):
+        check(recipe)
+
+
+def test_localisation_share_displaces_that_share_of_the_clouds_along_the_finger(tmp_path):
+    """The noise fine-tune's batches: about `share` of the clouds moved (their padding untouched), the rest
+    exactly as they came; a moved reading's normal turns with the finger's surface."""
+    from tandem3d_ms.train.phases import DiscriminatorBatches
+    from tandem3d_ms.train.state import TrainState
+
+    recipe = preset("smoke")
+    recipe.synthetic_fraction = recipe.demo_fraction = recipe.jitter = 0.0
+    recipe.disc_batch = 400
+    state = TrainState(recipe, tmp_path, tensorboard=False)
+    state.demos = []
+    clouds = torch.zeros(400, 8, 6)
+    clouds[..., :3] = torch.randn(400, 8, 3) * 0.05
+    clouds[..., 5] = 1.0  # faces looking up: the tip touched them
+    mask = torch.ones(400, 8, dtype=torch.bool)
+    mask[:, 5:] = False
+    clouds[:, 5:] = 0
+    main = lambda n: (clouds[:n].clone(), mask[:n].clone(), torch.zeros(n, dtype=torch.long))  # noqa: E731
+    moved, moved_mask, _ = DiscriminatorBatches(state, localization=(0.3, 0.01)).batch(main)
+    changed = (moved - clouds).abs().amax(dim=(1, 2)) > 0
+    assert 0.22 < changed.float().mean() < 0.38
+    assert torch.equal(moved[~changed], clouds[~changed]) and torch.equal(moved_mask, mask)
+    assert (moved[~mask] == 0).all()
+    turned = moved[changed][mask[changed]][:, 5] < 1.0 - 1e-4  # the normal follows the finger's surface
+    assert turned.float().mean() > 0.9
+
+
+def test_noise_fine_tune_keeps_the_most_robust_share_within_the_tolerance(monkeypatch):
+    """Of the WiSE-FT shares, the one most often right under the sweep's end whose score under the recipe's
+    noise is within the tolerance of share 0's; the discriminator is left at that share."""
+    from types import SimpleNamespace
+
+    from tandem3d_ms.train import robustness
+
+    net = torch.nn.Linear(3, 2)
+    torch.nn.init.constant_(net.weight, 1.0), torch.nn.init.constant_(net.bias, 1.0)  # the fine-tuned weights
+    recipe = preset("smoke")
+    recipe.noise_fine_tune.interpolation, recipe.noise_fine_tune.tolerance = (0.0, 0.25, 0.5, 1.0), 0.05
+    # by share: (score-relevant #actions under the recipe's noise, success under 10 mm)
+    table = {0.0: (34.0, 0.77), 0.25: (35.0, 0.84), 0.5: (35.6, 0.86), 1.0: (42.0, 0.90)}
+
+    def validate(state, episodes, steps, **noise):
+        share = round(float(net.weight.detach().mean()), 2)
+        actions, robust = table[share]
+        success = robust if noise else 1.0
+        return dict(success_rate=success, actions_mean=actions, score=actions + 500 * (1 - success))
+
+    monkeypatch.setattr(robustness, "validate", validate)
+    rows = []
+    state = SimpleNamespace(recipe=recipe, discriminator=net, log=lambda **row: rows.append(row),
+                            extra=dict(noise_start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}))
+    share = robustness.choose_share(state, 10, SimpleNamespace(elapsed=lambda: 0.0))
+    assert share == 0.5  # 1.0 is more robust, but 42 actions are over 34 x 1.05
+    assert torch.allclose(net.weight, torch.full_like(net.weight, 0.5))
+    assert sorted({r["interpolation"] for r in rows}) == [0.0, 0.25, 0.5, 1.0]
+    recipe.noise_fine_tune.interpolation = (0.5, 1.0)
+    with pytest.raises(ValueError, match="include 0"):
         check(recipe)

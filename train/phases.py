@@ -1,6 +1,7 @@
 """The imitation phases of a recipe, each a function of the shared ``TrainState``, in the order they run.
 
-demonstrations -> warm_start -> behaviour_cloning -> dagger -> trajectories (then ``train.ppo.ppo``).
+demonstrations -> warm_start -> behaviour_cloning -> dagger -> trajectories (then ``train.ppo.ppo`` and
+``train.robustness.noise_fine_tune``, which share the pieces below).
 Each phase returns at once when its recipe size is 0 or when it finished before a resume, saves its
 progress to state.pt every checkpoint interval, and picks up from there when the run is resumed.
 """
@@ -17,7 +18,9 @@ from tandem3d_ms.checkpoint import save_checkpoint
 from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch)
 from tandem3d_ms.explorers import ContourExplorer
+from tandem3d_ms.methods import method_spec, run_episodes
 from tandem3d_ms.models import trim
+from tandem3d_ms.noise import displace_readings
 from tandem3d_ms.recognition import explorer_batch, make_recognition_envs, readings_batch
 from tandem3d_ms.seeds import training_seeds
 from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
@@ -50,12 +53,15 @@ class DiscriminatorBatches:
     """Discriminator batches mixed from sources by share: `batch(main)` takes `recipe.synthetic_fraction` from
     synthetic touches and `recipe.demo_fraction` from demonstrations, `main` (n -> batch) filling the rest;
     every reading is then moved along the surface by a mean distance drawn up to `jitter` (default
-    `recipe.jitter`), as localisation noise moves it."""
+    `recipe.jitter`).  With `localization` (share, metres) that share of the clouds is displaced as
+    localisation noise displaces readings, along the finger, each cloud by a mean drawn up to those metres."""
 
-    def __init__(self, state: TrainState, demo_share: float | None = None, jitter: float | None = None):
+    def __init__(self, state: TrainState, demo_share: float | None = None, jitter: float | None = None,
+                 localization: tuple[float, float] | None = None):
         self.state, recipe = state, state.recipe
         self.demo_share = recipe.demo_fraction if demo_share is None else demo_share
         self.jitter = recipe.jitter if jitter is None else jitter
+        self.localization = localization
         self.sampler = None
         if recipe.synthetic_fraction > 0:
             from tandem3d_ms.noise import make_noise
@@ -100,7 +106,23 @@ class DiscriminatorBatches:
             distance = (mean / np.sqrt(np.pi / 2)) * torch.sqrt(-2 * torch.log(torch.rand(*clouds.shape[:2], 1,
                                                                                             generator=g).clamp_min(1e-9)))
             clouds = torch.cat([clouds[..., :3] + distance * step, normals], -1) * mask[..., None]
+        if self.localization is not None:
+            clouds = self.displaced(clouds, mask)
         return clouds, mask, labels
+
+    def displaced(self, clouds, mask):
+        share, level = self.localization
+        rng = self.state.rng
+        pick = np.flatnonzero(rng.random(len(clouds)) < share)
+        if len(pick) == 0:
+            return clouds
+        picked, picked_mask = clouds[pick].clone(), mask[pick]
+        means = np.repeat(rng.uniform(0.0, level, len(pick)), picked_mask.sum(1).numpy())  # per cloud
+        moved = displace_readings(rng, picked[picked_mask].numpy(), means)
+        picked[picked_mask] = torch.from_numpy(moved.astype(np.float32))
+        clouds = clouds.clone()
+        clouds[pick] = picked
+        return clouds
 
     def step(self, main) -> tuple[float, float]:
         clouds, mask, labels = self.batch(main)
@@ -295,6 +317,22 @@ def explorer_inputs(state: TrainState, obs: dict):
     points, mask = explorer_batch(obs, recipe.max_points, width=recipe.max_points, recency=recipe.recency,
                                   counters=recipe.counters)
     return points.to(state.device), mask.to(state.device)
+
+
+def validate(state: TrainState, episodes: int, steps: int, **noise) -> dict:
+    """The explorer as evaluation runs it (greedy, the recovery, `steps`-step episodes) on `episodes` validation
+    seeds, under the recipe's noise preset alone or with `noise` (``contact_prob``, ``localization_mean``)
+    raised: success rate, mean #actions and the selection score."""
+    path = export(state, state.out / "validate.pt")
+    kwargs = {k: v for k, v in env_kwargs(state).items() if k not in ("noise", "noise_levels")}
+    spec, _ = method_spec("tandem3d", state.recipe.noise, checkpoint=path, max_episode_steps=steps,
+                          **{**kwargs, **noise})
+    seeds = training_seeds("validation", state.recipe.seed, episodes)
+    results, _ = run_episodes(spec, episodes, seeds[0], state.recipe.num_envs, progress=False)
+    state.played("validation", seeds)
+    success = float(np.mean([r["success"] for r in results]))
+    actions = float(np.mean([r["actions"] for r in results]))
+    return dict(success_rate=success, actions_mean=actions, score=selection_score(success, actions))
 
 
 # ---------------------------------------------------------------------- 4. DAgger

@@ -24,6 +24,7 @@ import tyro
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.train import phases as P
 from tandem3d_ms.train.ppo import ppo
+from tandem3d_ms.train.robustness import noise_fine_tune
 from tandem3d_ms.train.recipes import PRESETS, Recipe, check, preset, to_dict
 from tandem3d_ms.objects import atomic_write_bytes
 from tandem3d_ms.train.state import TrainState
@@ -31,7 +32,7 @@ from tandem3d_ms.train.state import TrainState
 RUN_FILES = ("state.pt", "recipe.json", "demonstrations.pt", "trajectories.pt", "trajectory_explorer.pt",
              "imitation.pt", "validate.pt", "best.pt", "export.pt", "progress.csv", "tensorboard")
 RESUMABLE = {"ppo.total_timesteps"}  # what a resumed run may always change: train on for longer
-PHASE_GROUPS = ("demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo")
+PHASE_GROUPS = ("demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo", "noise_fine_tune")
 """recipe groups named as their phases: a resumed run may change the settings of a phase it has not begun"""
 
 
@@ -129,8 +130,9 @@ def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device
     if not state.done("ppo") and state.phase != "ppo":
         P.export(state, out / "imitation.pt")  # what the PPO phase is compared with
     ppo(state)
+    noise_fine_tune(state)  # starts from best.pt's networks
     path = out / "export.pt"
-    if (out / "best.pt").is_file() and state.done("ppo"):
+    if (out / "best.pt").is_file() and state.done("ppo") and not state.done("noise_fine_tune"):
         best = load_checkpoint(out / "best.pt", require=("explorer", "discriminator"))
         best["phases"] = list(state.phases)  # the record of the whole run; the weights of the best validation
         save_checkpoint(path, {k: v for k, v in best.items() if k not in ("format", "version")})

@@ -22,12 +22,11 @@ import time
 import numpy as np
 import torch
 
-from tandem3d_ms.methods import method_spec, run_episodes
 from tandem3d_ms.models import trim
 from tandem3d_ms.seeds import training_seeds
-from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, env_kwargs,
-                                      episode_stats, explorer_inputs, export, recognition_envs, selection_score,
-                                      send_discriminator, set_lr)
+from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, episode_stats,
+                                      explorer_inputs, export, recognition_envs, send_discriminator, set_lr,
+                                      validate)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 ROTATIONS = slice(6, 12)  # moves 6-11 turn the finger (``tasks.ACTION_NAMES``)
@@ -87,21 +86,6 @@ def soften(explorer, temperature: float) -> None:
             explorer.actor[-1].bias.div_(temperature)
 
 
-def validate(state: TrainState) -> dict:
-    """The explorer as evaluation runs it (greedy, the recovery, 2,000-step episodes, the recipe's noise preset
-    alone) on validation seeds: success rate, mean #actions and the selection score."""
-    cfg = state.recipe.ppo
-    path = export(state, state.out / "validate.pt")
-    spec, _ = method_spec("tandem3d", state.recipe.noise, checkpoint=path, max_episode_steps=cfg.validation_steps,
-                          **{k: v for k, v in env_kwargs(state).items() if k not in ("noise", "noise_levels")})
-    seeds = training_seeds("validation", state.recipe.seed, cfg.validation_episodes)
-    results, _ = run_episodes(spec, cfg.validation_episodes, seeds[0], state.recipe.num_envs, progress=False)
-    state.played("validation", seeds)
-    success = float(np.mean([r["success"] for r in results]))
-    actions = float(np.mean([r["actions"] for r in results]))
-    return dict(success_rate=success, actions_mean=actions, score=selection_score(success, actions))
-
-
 def ppo(state: TrainState) -> None:
     recipe, cfg = state.recipe, state.recipe.ppo
     if cfg.total_timesteps == 0 or state.done("ppo"):
@@ -124,7 +108,7 @@ def ppo(state: TrainState) -> None:
     set_lr(state.disc_optimizer, cfg.disc_learning_rate)
     best = dict(saved.get("best", {}))
     if not best and cfg.validation_episodes:  # the start, validated as iteration 0: PPO's result is kept only where it validates better
-        best = dict(validate(state), iteration=0)
+        best = dict(validate(state, cfg.validation_episodes, cfg.validation_steps), iteration=0)
         export(state, state.out / "best.pt", iteration=0)
         print(f"PPO start, validation: success {best['success_rate']:.3f}, #actions {best['actions_mean']:.1f}")
 
@@ -253,7 +237,7 @@ def ppo(state: TrainState) -> None:
                        rotation_share=float((b_actions >= ROTATIONS.start).float().mean()))
             if cfg.validation_episodes and (iteration % cfg.validate_every == 0 or iteration == iterations):
                 t0 = time.perf_counter()
-                score = validate(state)
+                score = validate(state, cfg.validation_episodes, cfg.validation_steps)
                 clock_parts["validation"] += time.perf_counter() - t0
                 row.update(val_success_rate=score["success_rate"], val_actions_mean=score["actions_mean"])
                 if not best or score["score"] < best["score"]:

@@ -10,6 +10,8 @@ dagger             the explorer runs, the expert labels every state it visits, t
 trajectories       the explorer's own uncut episodes; the discriminator is fine-tuned on their prefixes
 (imitation)        the networks so far are exported as ``imitation.pt``: what PPO has to beat
 ppo                PPO co-training on the paper's reward, the discriminator learning the explorer's clouds
+noise_fine_tune    the discriminator fine-tuned on clouds displaced as localisation noise displaces readings
+                   (robustness to the paper's noise sweep), moved back towards PPO's result by validation
 =================  ======================================================================================
 
 ``low`` and ``high`` rebuild the shipped TANDEM3D checkpoints; ``smoke`` runs every phase at tiny sizes (CI);
@@ -145,6 +147,29 @@ class PPO:
 
 
 @dataclass
+class NoiseFineTune:
+    steps: int = 0
+    """discriminator steps after PPO (0: none), from PPO's best validated networks, on batches mixed as the
+    trajectories phase mixes them, `share` of whose clouds are displaced as localisation noise of a mean drawn
+    up to `localization` displaces readings (``noise.displace_readings``); the explorer is left as it is"""
+    share: float = 0.5
+    localization: float = 0.012
+    """metres"""
+    learning_rate: float = 3e-5
+    interpolation: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+    """WiSE-FT shares tried (0: PPO's discriminator, 1: the fine-tuned one).  Each is validated (greedy, the
+    recovery, validation seeds) under the recipe's noise and with `validation_localization`; kept is the one
+    with the highest success there among those whose score under the recipe's noise (#actions + 500 x
+    failure rate) is at most `tolerance` above share 0's"""
+    validation_localization: float = 0.010
+    """the localisation noise (metres) of the robustness validation: the paper's sweep end"""
+    tolerance: float = 0.05
+    validation_episodes: int = 200
+    validation_steps: int = 2000
+    checkpoint_every: int = 250
+
+
+@dataclass
 class Recipe:
     """Every setting of a training run."""
 
@@ -194,6 +219,7 @@ class Recipe:
     dagger: Dagger = field(default_factory=Dagger)
     trajectories: Trajectories = field(default_factory=Trajectories)
     ppo: PPO = field(default_factory=PPO)
+    noise_fine_tune: NoiseFineTune = field(default_factory=NoiseFineTune)
 
 
 def _paper_recipe(noise: str) -> Recipe:
@@ -207,6 +233,8 @@ def _paper_recipe(noise: str) -> Recipe:
         dagger=Dagger(rounds=16, steps=1024, bc_steps=400),
         trajectories=Trajectories(episodes=2500, steps=100, val_episodes=300, disc_steps=6000),
         ppo=PPO(total_timesteps=250_000),
+        # low noise: the checkpoint the paper's sweep (Fig. 4) is run on
+        noise_fine_tune=NoiseFineTune(steps=2000 if noise == "low" else 0),
     )
 
 
@@ -221,6 +249,8 @@ def _smoke() -> Recipe:
                                   chunk=1),
         ppo=PPO(total_timesteps=64, num_steps=8, max_episode_steps=30, disc_updates=1, critic_warmup_iterations=1,
                 validate_every=2, validation_episodes=2, validation_steps=50, checkpoint_every=1),
+        noise_fine_tune=NoiseFineTune(steps=2, interpolation=(0.0, 1.0), validation_episodes=2, validation_steps=50,
+                                      checkpoint_every=1),
     )
 
 
@@ -245,7 +275,7 @@ def _all_in_one() -> Recipe:
     (a guess is labelled once the warm-started teacher discriminator is sure), no trajectory phase."""
     paper = _paper_recipe("low")
     return dataclasses.replace(paper, name="all-in-one", all_in_one=True, noise_levels=None,
-                               trajectories=Trajectories(), ppo=PPO())
+                               trajectories=Trajectories(), ppo=PPO(), noise_fine_tune=NoiseFineTune())
 
 
 PRESETS = {"low": _paper_recipe("low"), "high": _paper_recipe("high"), "smoke": _smoke(),
@@ -312,6 +342,28 @@ def check(recipe: Recipe) -> Recipe:
                         ("ppo.checkpoint-every", p.checkpoint_every)]:
         positive(name, value)
     share("dagger.beta", g.beta)
+    n = recipe.noise_fine_tune
+    positive("noise-fine-tune.steps", n.steps, zero_ok=True)
+    for name, value in [("noise-fine-tune.validation-episodes", n.validation_episodes),
+                        ("noise-fine-tune.validation-steps", n.validation_steps),
+                        ("noise-fine-tune.checkpoint-every", n.checkpoint_every)]:
+        positive(name, value)
+    share("noise-fine-tune.share", n.share)
+    if not 0.0 < n.localization < 0.05:
+        raise ValueError(f"--noise-fine-tune.localization={n.localization!r}; expected metres in (0, 0.05)")
+    if not 0.0 <= n.validation_localization < 0.05:
+        raise ValueError(f"--noise-fine-tune.validation-localization={n.validation_localization!r}; expected "
+                         "metres in [0, 0.05)")
+    if not n.interpolation or 0.0 not in n.interpolation:
+        raise ValueError(f"--noise-fine-tune.interpolation={n.interpolation}; expected shares in [0, 1] that "
+                         "include 0 (PPO's discriminator, the baseline of the tolerance)")
+    for value in n.interpolation:
+        share("noise-fine-tune.interpolation", value)
+    if n.tolerance < 0:
+        raise ValueError(f"--noise-fine-tune.tolerance={n.tolerance!r}; expected a share >= 0")
+    if n.steps and not t.episodes:
+        raise ValueError(f"--noise-fine-tune.steps={n.steps} fine-tunes on the trajectories phase's trajectories; "
+                         f"expected --trajectories.episodes > 0 (it is {t.episodes})")
     if not t.interpolation:
         raise ValueError("--trajectories.interpolation is empty; expected one or more shares in [0, 1]")
     for value in t.interpolation:

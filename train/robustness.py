@@ -1,0 +1,85 @@
+"""The last phase of a recipe: the discriminator made robust to the paper's noise sweep (its Fig. 4).
+
+Localisation noise moves a reading along the finger and turns its normal with the finger's surface, so a
+cloud under 10 mm of it no longer lies on the object; a discriminator that learned only clean clouds ends
+such episodes sure and wrong.  After PPO, the discriminator learns from the trajectories phase's batches,
+a share of whose clouds are displaced as that noise displaces readings (``noise.displace_readings``); the
+explorer is left as PPO made it.  Learning noisy clouds makes the discriminator less sure of clean ones too,
+so its weights are then moved back towards PPO's (WiSE-FT): of the shares tried, validation keeps the one
+most often right under the sweep's end whose score under the recipe's own noise stays within `tolerance`
+of PPO's discriminator's.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from tandem3d_ms.checkpoint import load_checkpoint, load_state
+from tandem3d_ms.trajectories import all_prefixes, prefix_batch
+from tandem3d_ms.train.phases import DiscriminatorBatches, compute_threads, set_lr, validate
+from tandem3d_ms.train.state import PhaseClock, TrainState
+
+
+def noise_fine_tune(state: TrainState) -> None:
+    cfg, recipe = state.recipe.noise_fine_tune, state.recipe
+    if cfg.steps == 0 or state.done("noise_fine_tune"):
+        return
+    clock = PhaseClock(state, "noise_fine_tune")
+    compute_threads(state, alone=True)
+    saved = state.resumed("noise_fine_tune")
+    if "noise_start" not in state.extra:  # PPO's result: its best validated networks, as export.pt holds them
+        best = state.out / "best.pt"
+        if best.is_file():
+            data = load_checkpoint(best, require=("explorer", "discriminator"))
+            load_state(state.explorer, data["explorer"], "explorer", best)
+            load_state(state.discriminator, data["discriminator"], "discriminator", best)
+        state.extra["noise_start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}
+    prefixes = all_prefixes(state.trajectories)
+    batches = DiscriminatorBatches(state, localization=(cfg.share, cfg.localization))
+    main = lambda n: prefix_batch(state.trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],  # noqa: E731
+                                  recipe.max_points, state.rng)
+    set_lr(state.disc_optimizer, cfg.learning_rate)
+    losses = []
+    for step in range(int(saved.get("step", 0)) + 1, cfg.steps + 1):
+        losses.append(batches.step(main))
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            loss, accuracy = map(float, np.mean(losses, axis=0))
+            losses = []
+            state.log(phase="noise_fine_tune", iteration=step, wall_time=round(clock.elapsed(), 1), disc_loss=loss,
+                      disc_accuracy=accuracy)
+            print(f"noise fine-tuning {step}/{cfg.steps}: loss {loss:.3f}, accuracy {accuracy:.3f}")
+            if step == cfg.steps:  # before the save: a resume redoes neither
+                choose_share(state, step, clock)
+            clock.save(step=step)
+    clock.finish()
+
+
+def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
+    """Set the discriminator to the WiSE-FT share kept by validation (see the module's docstring)."""
+    cfg = state.recipe.noise_fine_tune
+    start = state.extra["noise_start"]
+    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
+
+    def mix(share: float) -> None:
+        state.discriminator.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device)
+                                             if v.is_floating_point() else v for k, v in tuned.items()})
+
+    rows = {}
+    for share in sorted(set(cfg.interpolation)):
+        mix(share)
+        plain = validate(state, cfg.validation_episodes, cfg.validation_steps)
+        noisy = validate(state, cfg.validation_episodes, cfg.validation_steps,
+                         localization_mean=cfg.validation_localization)
+        rows[share] = plain, noisy
+        for phase, row in (("noise_fine_tune-interpolated", plain), ("noise_fine_tune-robustness", noisy)):
+            state.log(phase=phase, iteration=step, wall_time=round(clock.elapsed(), 1), interpolation=float(share),
+                      val_success_rate=row["success_rate"], val_actions_mean=row["actions_mean"])
+        print(f"WiSE-FT share {share:.2f}: validation success {plain['success_rate']:.3f}, #actions "
+              f"{plain['actions_mean']:.1f}; with {1e3 * cfg.validation_localization:g} mm localisation noise "
+              f"{noisy['success_rate']:.3f}, #actions {noisy['actions_mean']:.1f}")
+    limit = rows[0.0][0]["score"] * (1.0 + cfg.tolerance)
+    allowed = [share for share, (plain, _) in rows.items() if plain["score"] <= limit]  # share 0 always is
+    share = max(allowed, key=lambda s: (rows[s][1]["success_rate"], -s))  # ties: the smaller move
+    mix(share)
+    state.extra["noise_interpolation"] = float(share)
+    print(f"WiSE-FT: share {share:.2f} kept")
+    return float(share)
