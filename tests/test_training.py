@@ -118,7 +118,7 @@ def test_the_smoke_recipe_runs_every_phase_and_its_export_evaluates(tmp_path):
 def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path):
     """kill -9 in the DAgger rounds, then --resume: the same networks as a run never killed."""
     sizes = ["--recipe", "smoke", "--no-tensorboard", "--dagger.rounds", "4", "--ppo.total-timesteps", "0",
-             "--trajectories.episodes", "0"]
+             "--trajectories.episodes", "0", "--noise-fine-tune.steps", "0"]
     whole = tmp_path / "whole"
     _train(*sizes, "--out", whole, timeout=900)
     killed = tmp_path / "killed"
@@ -157,7 +157,7 @@ def test_a_recipe_trains_and_evaluates_on_the_objects_it_is_given(tmp_path):
     """--object-ids: the discriminator names only those objects, and eval plays episodes on them alone."""
     out, ids = tmp_path / "two", ["005_tomato_soup_can", "025_mug"]
     _train("--recipe", "smoke", "--out", out, "--no-tensorboard", "--object-ids", *ids, "--dagger.rounds", "1",
-           "--trajectories.episodes", "0", "--ppo.total-timesteps", "0", timeout=900)
+           "--trajectories.episodes", "0", "--ppo.total-timesteps", "0", "--noise-fine-tune.steps", "0", timeout=900)
     export = torch.load(out / "export.pt", weights_only=True)
     assert export["object_ids"] == ids and export["discriminator"]["head.4.bias"].shape == (2,)
     from tandem3d_ms.cli import Eval, run_eval
@@ -173,6 +173,8 @@ def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
                        (["--dagger.beta", "1.5"], "--dagger.beta=1.5"),
                        (["--ppo.temperature", "0"], "--ppo.temperature=0.0"),
                        (["--synthetic-fraction", "0.8", "--demo-fraction", "0.5"], "at most 1"),
+                       (["--noise-fine-tune.share", "2"], "--noise-fine-tune.share=2.0"),
+                       (["--trajectories.episodes", "0"], "--noise-fine-tune.steps=2"),
                        (["--init", str(tmp_path / "missing.pt")], "does not exist")]:
         result = _train("--recipe", "smoke", "--out", tmp_path / "run", *args, check_rc=False, timeout=120)
         assert result.returncode == 2, (args, result.stderr[-500:])
