@@ -233,8 +233,8 @@ def _paper_recipe(noise: str) -> Recipe:
         dagger=Dagger(rounds=16, steps=1024, bc_steps=400),
         trajectories=Trajectories(episodes=2500, steps=100, val_episodes=300, disc_steps=6000),
         ppo=PPO(total_timesteps=250_000),
-        # low noise: the checkpoint the paper's sweep (Fig. 4) is run on
-        noise_fine_tune=NoiseFineTune(steps=2000 if noise == "low" else 0),
+        # no noise_fine_tune: on validation episodes it traded low-noise #actions for 10 mm success about one
+        # for one (docs/results.md); --noise-fine-tune.steps 2000 turns it on
     )
 
 
