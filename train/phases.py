@@ -481,14 +481,17 @@ def trajectories(state: TrainState) -> None:
     clock.finish()
 
 
+def wise_mix(network: nn.Module, start: dict, tuned: dict, share: float) -> None:
+    """WiSE-FT: set `network`'s weights to share x `tuned` + (1 - share) x `start` (state dicts)."""
+    network.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device) if v.is_floating_point() else v
+                             for k, v in tuned.items()})
+
+
 def interpolate(state: TrainState, shares, scores, step: int, clock: PhaseClock) -> float:
     """WiSE-FT: the discriminator's weights set to share x fine-tuned + (1 - share) x start, for the share whose
     held-out score (#actions + FAILURE_COST x failure rate) is lowest; each share's score is logged."""
     start, tuned = state.extra["start"], {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
-
-    def mix(share: float) -> None:
-        state.discriminator.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device)
-                                             if v.is_floating_point() else v for k, v in tuned.items()})
+    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
 
     best = None
     for share in shares:

@@ -15,7 +15,7 @@ import numpy as np
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state
 from tandem3d_ms.trajectories import all_prefixes, prefix_batch
-from tandem3d_ms.train.phases import DiscriminatorBatches, compute_threads, set_lr, validate
+from tandem3d_ms.train.phases import DiscriminatorBatches, compute_threads, set_lr, validate, wise_mix
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 
@@ -58,10 +58,7 @@ def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
     cfg = state.recipe.noise_fine_tune
     start = state.extra["noise_start"]
     tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
-
-    def mix(share: float) -> None:
-        state.discriminator.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device)
-                                             if v.is_floating_point() else v for k, v in tuned.items()})
+    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
 
     rows = {}
     for share in sorted(set(cfg.interpolation)):
