@@ -20,7 +20,7 @@ from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonst
 from tandem3d_ms.explorers import ContourExplorer
 from tandem3d_ms.methods import method_spec, run_episodes
 from tandem3d_ms.models import trim
-from tandem3d_ms.noise import displace_readings
+from tandem3d_ms.noise import displace_readings, make_noise
 from tandem3d_ms.recognition import explorer_batch, make_recognition_envs, readings_batch
 from tandem3d_ms.seeds import training_seeds
 from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
@@ -64,7 +64,6 @@ class DiscriminatorBatches:
         self.localization = localization
         self.sampler = None
         if recipe.synthetic_fraction > 0:
-            from tandem3d_ms.noise import make_noise
             from tandem3d_ms.objects import YCB10, resolve_objects
             from tandem3d_ms.synthetic import TouchSampler
 
@@ -411,6 +410,17 @@ def dagger(state: TrainState) -> None:
 
 
 # ---------------------------------------------------------------------- 5. trajectories
+def trajectory_prefixes(state: TrainState):
+    """`main` for ``DiscriminatorBatches.batch``: n -> a batch of random prefixes of the recorded trajectories."""
+    prefixes = all_prefixes(state.trajectories)
+    if len(prefixes) == 0:
+        raise ValueError(f"the {len(state.trajectories)} trajectories hold no reading; record more or longer ones "
+                         f"(--trajectories.episodes, --trajectories.steps={state.recipe.trajectories.steps})")
+    return lambda n: prefix_batch(state.trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],
+                                  state.recipe.max_points, state.rng)
+
+
+
 def trajectories(state: TrainState) -> None:
     """The explorer's own episodes as evaluation moves it (greedy, the recovery), nothing ending them; the
     discriminator is fine-tuned on every prefix of their clouds, scored as the stopper of held-out ones, and
@@ -445,13 +455,8 @@ def trajectories(state: TrainState) -> None:
             clock.save(recorded=len(state.trajectories), held=len(state.held_out))
             print(f"{kind}: {len(getattr(state, kind))}/{total} ({clock.elapsed():.0f} s)")
     compute_threads(state, alone=True)
-    prefixes = all_prefixes(state.trajectories)
-    if len(prefixes) == 0:
-        raise ValueError(f"the {len(state.trajectories)} trajectories hold no reading; record more or longer ones "
-                         f"(--trajectories.episodes, --trajectories.steps={cfg.steps})")
     batches = DiscriminatorBatches(state, jitter=cfg.jitter)
-    main = lambda n: prefix_batch(state.trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],  # noqa: E731
-                                  recipe.max_points, state.rng)
+    main = trajectory_prefixes(state)
     set_lr(state.disc_optimizer, cfg.learning_rate)
     if "start" not in state.extra:
         state.extra["start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}

@@ -321,15 +321,15 @@ def check(recipe: Recipe) -> Recipe:
         raise ValueError(f"--jitter={recipe.jitter!r}; expected metres >= 0")
     if recipe.trajectories.jitter is not None and recipe.trajectories.jitter < 0:
         raise ValueError(f"--trajectories.jitter={recipe.trajectories.jitter!r}; expected metres >= 0 or None")
-    d, w, b, g, t, p = (recipe.demonstrations, recipe.warm_start, recipe.behaviour_cloning, recipe.dagger,
-                        recipe.trajectories, recipe.ppo)
+    d, w, b, g, t, p, n = (recipe.demonstrations, recipe.warm_start, recipe.behaviour_cloning, recipe.dagger,
+                           recipe.trajectories, recipe.ppo, recipe.noise_fine_tune)
     for name, value in [("demonstrations.episodes", d.episodes), ("warm-start.steps", w.steps),
                         ("behaviour-cloning.steps", b.steps), ("dagger.rounds", g.rounds),
                         ("dagger.bc-steps", g.bc_steps), ("dagger.disc-updates", g.disc_updates),
                         ("trajectories.episodes", t.episodes), ("trajectories.val-episodes", t.val_episodes),
                         ("trajectories.disc-steps", t.disc_steps), ("ppo.total-timesteps", p.total_timesteps),
                         ("ppo.disc-updates", p.disc_updates), ("ppo.critic-warmup-iterations", p.critic_warmup_iterations),
-                        ("ppo.validation-episodes", p.validation_episodes)]:
+                        ("ppo.validation-episodes", p.validation_episodes), ("noise-fine-tune.steps", n.steps)]:
         positive(name, value, zero_ok=True)
     for name, value in [("demonstrations.steps", d.steps), ("demonstrations.chunk", d.chunk),
                         ("demonstrations.tangent-steps", d.tangent_steps), ("warm-start.checkpoint-every",
@@ -339,15 +339,12 @@ def check(recipe: Recipe) -> Recipe:
                         ("trajectories.chunk", t.chunk), ("ppo.num-steps", p.num_steps),
                         ("ppo.num-minibatches", p.num_minibatches), ("ppo.update-epochs", p.update_epochs),
                         ("ppo.max-episode-steps", p.max_episode_steps), ("ppo.validate-every", p.validate_every), ("ppo.validation-steps", p.validation_steps),
-                        ("ppo.checkpoint-every", p.checkpoint_every)]:
-        positive(name, value)
-    share("dagger.beta", g.beta)
-    n = recipe.noise_fine_tune
-    positive("noise-fine-tune.steps", n.steps, zero_ok=True)
-    for name, value in [("noise-fine-tune.validation-episodes", n.validation_episodes),
+                        ("ppo.checkpoint-every", p.checkpoint_every),
+                        ("noise-fine-tune.validation-episodes", n.validation_episodes),
                         ("noise-fine-tune.validation-steps", n.validation_steps),
                         ("noise-fine-tune.checkpoint-every", n.checkpoint_every)]:
         positive(name, value)
+    share("dagger.beta", g.beta)
     share("noise-fine-tune.share", n.share)
     if not 0.0 < n.localization < 0.05:
         raise ValueError(f"--noise-fine-tune.localization={n.localization!r}; expected metres in (0, 0.05)")

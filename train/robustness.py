@@ -14,13 +14,13 @@ from __future__ import annotations
 import numpy as np
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state
-from tandem3d_ms.trajectories import all_prefixes, prefix_batch
-from tandem3d_ms.train.phases import DiscriminatorBatches, compute_threads, set_lr, validate, wise_mix
+from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, set_lr, trajectory_prefixes, validate,
+                                      wise_mix)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 
 def noise_fine_tune(state: TrainState) -> None:
-    cfg, recipe = state.recipe.noise_fine_tune, state.recipe
+    cfg = state.recipe.noise_fine_tune
     if cfg.steps == 0 or state.done("noise_fine_tune"):
         return
     clock = PhaseClock(state, "noise_fine_tune")
@@ -33,10 +33,8 @@ def noise_fine_tune(state: TrainState) -> None:
             load_state(state.explorer, data["explorer"], "explorer", best)
             load_state(state.discriminator, data["discriminator"], "discriminator", best)
         state.extra["noise_start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}
-    prefixes = all_prefixes(state.trajectories)
     batches = DiscriminatorBatches(state, localization=(cfg.share, cfg.localization))
-    main = lambda n: prefix_batch(state.trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],  # noqa: E731
-                                  recipe.max_points, state.rng)
+    main = trajectory_prefixes(state)
     set_lr(state.disc_optimizer, cfg.learning_rate)
     losses = []
     for step in range(int(saved.get("step", 0)) + 1, cfg.steps + 1):
