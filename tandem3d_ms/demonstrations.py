@@ -69,11 +69,12 @@ def _record(job: tuple) -> list[dict]:
 
 def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2, explorer: str = "edge-follower",
                           explorer_kwargs: dict | None = None, seed: int = 0, initial_contact: bool = False,
-                          **env_kwargs) -> list[dict]:
+                          backend: str = "process", address: str | None = None, **env_kwargs) -> list[dict]:
     """`episodes` episodes of `steps` moves of a scripted explorer (a name of ``tandem3d_ms.explorers.EXPLORERS``,
-    built with `explorer_kwargs`), over `num_workers` processes.  Episode k has seed `seed` + k (the env's
-    reset and the explorer's randomness), whatever the number of workers.  With `initial_contact` the finger
-    first goes down at the centre to its first reading (``explorers.InitialContact``).
+    built with `explorer_kwargs`), over `num_workers` processes (``backend="ray"``: Ray tasks, at `address`).
+    Episode k has seed `seed` + k (the env's reset and the explorer's randomness), whatever the number of
+    workers.  With `initial_contact` the finger first goes down at the centre to its first reading
+    (``explorers.InitialContact``).
     """
     for name, value in dict(episodes=episodes, steps=steps, num_workers=num_workers).items():
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -85,6 +86,10 @@ def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2,
     seeds = np.arange(seed, seed + episodes)
     jobs = [(list(part), steps, explorer, dict(explorer_kwargs or {}), bool(initial_contact), env_kwargs)
             for part in np.array_split(seeds, min(num_workers, episodes))]
+    if backend == "ray":
+        from tandem3d_ms.ray_backend import ray_map
+
+        return [demo for demos in ray_map(_record, jobs, num_workers, address) for demo in demos]
     if len(jobs) == 1:
         return _record(jobs[0])
     with mp.get_context("forkserver").Pool(len(jobs)) as pool:

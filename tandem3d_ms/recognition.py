@@ -174,8 +174,9 @@ def recognition_env(env: gym.Env, recogniser: str = "network", discriminator: Di
 
 def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS,
                           recogniser: str = "network", seeded: bool = False, num_objects: int | None = None,
+                          backend: str = "process", address: str | None = None,
                           **env_kwargs) -> gym.vector.VectorEnv:
-    """Worker processes of recognition episodes (`recognition_env`); with the "network" recogniser each worker
+    """Worker processes (``backend="ray"``: Ray actors) of recognition episodes (`recognition_env`); with the "network" recogniser each worker
     holds a discriminator (of `num_objects` objects, default 10), loaded afterwards with
     ``envs.call("set_discriminator_state", state_dict)``.  With `seeded`, every episode has a seed of its own
     (``vector.EpisodeSeeds``): reset with seeds base + i, and autoresets go on from there."""
@@ -188,4 +189,4 @@ def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, m
         env = recognition_env(env, recogniser, discriminator, threshold, max_points)
         return EpisodeSeeds(env, num_envs) if seeded else env
 
-    return make_vec_env(num_envs, wrap=wrap, **env_kwargs)
+    return make_vec_env(num_envs, wrap=wrap, backend=backend, address=address, **env_kwargs)

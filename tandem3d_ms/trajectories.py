@@ -43,11 +43,13 @@ def _trajectory(spec, seed: int) -> dict:
 
 def record_trajectories(checkpoint: str | Path, episodes: int, steps: int = 100, seed: int = 0,
                         num_workers: int = 2, noise: str = "low", greedy: bool = True, recovery_after: int = 20,
-                        progress: bool = False, **env_kwargs) -> list[dict]:
+                        progress: bool = False, backend: str = "process", address: str | None = None,
+                        **env_kwargs) -> list[dict]:
     """`episodes` trajectories (seeds seed .. seed + episodes - 1) of `checkpoint`'s explorer, moving as
     ``tandem3d eval`` moves it (greedy, recovery after `recovery_after` steps without a reading by default),
-    `steps` moves each with no discriminator ending them, in `num_workers` processes.  An episode depends
-    on its seed alone, so the same arguments give the same trajectories."""
+    `steps` moves each with no discriminator ending them, in `num_workers` processes (``backend="ray"``: Ray
+    tasks, at `address`).  An episode depends on its seed alone, so the same arguments give the same
+    trajectories."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
@@ -59,6 +61,10 @@ def record_trajectories(checkpoint: str | Path, episodes: int, steps: int = 100,
     spec, _ = method_spec("tandem3d", noise, checkpoint=checkpoint, threshold=NEVER, max_episode_steps=steps,
                           greedy=greedy, recovery_after=recovery_after, **env_kwargs)
     seeds = range(seed, seed + episodes)
+    if backend == "ray":
+        from tandem3d_ms.ray_backend import ray_trajectories
+
+        return ray_trajectories(spec, list(seeds), num_workers, address)
     bar = None
     if progress:
         from tqdm import tqdm

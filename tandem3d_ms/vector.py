@@ -1,5 +1,6 @@
 """Many TactileRecognize-v0 envs at once: one process per env (the PhysX CPU backend allows one env per
-process), gymnasium's AsyncVectorEnv, same-step autoreset so ``final_obs``/``final_info`` are available."""
+process), gymnasium's AsyncVectorEnv (or one Ray actor per env: ``ray_backend.RayVectorEnv``), same-step
+autoreset so ``final_obs``/``final_info`` are available."""
 from __future__ import annotations
 
 from typing import Callable
@@ -60,11 +61,19 @@ class EpisodeSeeds(gym.Wrapper):
 
 
 def make_vec_env(num_envs: int, env_id: str = "TactileRecognize-v0", asynchronous: bool = True,
-                 wrap: Callable | None = None, **kwargs) -> gym.vector.VectorEnv:
-    """`num_envs` envs in worker processes (or in this process with asynchronous=False)."""
+                 wrap: Callable | None = None, backend: str = "process", address: str | None = None,
+                 **kwargs) -> gym.vector.VectorEnv:
+    """`num_envs` envs in worker processes (or in this process with asynchronous=False; or, with
+    ``backend="ray"``, in Ray actors, on the cluster at `address` or a local Ray)."""
     if num_envs < 1:
         raise ValueError(f"num_envs={num_envs!r}; expected a positive integer")
+    if backend not in ("process", "ray"):
+        raise ValueError(f"backend={backend!r}; expected 'process' or 'ray'")
     thunks = [_env_thunk(env_id, kwargs, wrap) for _ in range(num_envs)]
+    if backend == "ray":
+        from tandem3d_ms.ray_backend import RayVectorEnv
+
+        return RayVectorEnv(thunks, address)
     if asynchronous:
         # Observations go through the pipes with the infos: gymnasium's shared-memory copy of the readings took
         # a third of a worker's step, pickling them with the info a tenth of that.

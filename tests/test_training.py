@@ -166,6 +166,28 @@ def test_a_recipe_trains_and_evaluates_on_the_objects_it_is_given(tmp_path):
     assert summary["objects"] == ids and sum(row["episodes"] for row in summary["per_object"].values()) == 4
 
 
+@requires_objects
+def test_a_run_on_ray_trains_the_networks_of_a_run_on_worker_processes(tmp_path):
+    """--backend ray: demonstrations and trajectories recorded as Ray tasks, DAgger and PPO rolled out in Ray
+    actors, PPO validated in Ray tasks beside them; the networks and every validation come out as with
+    worker processes."""
+    pytest.importorskip("ray")
+    sizes = ["--recipe", "smoke", "--no-tensorboard", "--dagger.rounds", "1", "--noise-fine-tune.steps", "0",
+             "--ppo.total-timesteps", "32"]
+    for backend in ("process", "ray"):
+        _train(*sizes, "--backend", backend, "--out", tmp_path / backend, timeout=900)
+    a = torch.load(tmp_path / "process" / "export.pt", weights_only=True)
+    b = torch.load(tmp_path / "ray" / "export.pt", weights_only=True)
+    for part in ("explorer", "discriminator"):
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), (part, key)
+    rows = [[r for r in json.loads(load_checkpoint(tmp_path / backend / "state.pt")["history"]) if r["phase"] == "ppo"]
+            for backend in ("process", "ray")]
+    assert len(rows[0]) == 2 and "val_success_rate" in rows[0][-1]
+    for key in ("episodes", "val_success_rate", "val_actions_mean", "policy_loss", "disc_loss"):
+        assert json.dumps([r.get(key) for r in rows[0]]) == json.dumps([r.get(key) for r in rows[1]]), key
+
+
 # ---------------------------------------------------------------------- refusals
 def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
     for args, says in [(["--recipe", "nope"], "--recipe='nope'"), (["--seed", "64"], "seed=64"),
@@ -175,7 +197,8 @@ def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
                        (["--synthetic-fraction", "0.8", "--demo-fraction", "0.5"], "at most 1"),
                        (["--noise-fine-tune.share", "2"], "--noise-fine-tune.share=2.0"),
                        (["--trajectories.episodes", "0"], "--noise-fine-tune.steps=2"),
-                       (["--init", str(tmp_path / "missing.pt")], "does not exist")]:
+                       (["--init", str(tmp_path / "missing.pt")], "does not exist"),
+                       (["--address", "auto"], "--address auto needs --backend ray")]:
         result = _train("--recipe", "smoke", "--out", tmp_path / "run", *args, check_rc=False, timeout=120)
         assert result.returncode == 2, (args, result.stderr[-500:])
         assert says in result.stderr and result.stderr.strip().count("\n") == 0, (args, result.stderr)

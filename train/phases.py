@@ -204,7 +204,8 @@ def demonstrations(state: TrainState) -> None:
         count = min(cfg.chunk, cfg.episodes - first)
         state.demos += record_demonstrations(count, cfg.steps, recipe.num_envs, explorer=cfg.explorer,
                                              explorer_kwargs=kwargs, seed=seeds[first],
-                                             initial_contact=cfg.initial_contact, **env_kwargs(state))
+                                             initial_contact=cfg.initial_contact, backend=state.backend,
+                                             address=state.address, **env_kwargs(state))
         state.played("demonstrations", seeds[first:first + count])
         save_demonstrations(path, state.demos)
         clock.env_steps += count * cfg.steps
@@ -302,8 +303,9 @@ def recognition_envs(state: TrainState, max_episode_steps: int):
     with torch.random.fork_rng(devices=[]):
         return make_recognition_envs(recipe.num_envs, recipe.threshold, recipe.max_points,
                                      recogniser="none" if recipe.all_in_one else "network", seeded=True,
-                                     num_objects=state.discriminator.num_objects,
-                                     max_episode_steps=max_episode_steps, **env_kwargs(state))
+                                     num_objects=state.discriminator.num_objects, backend=state.backend,
+                                     address=state.address, max_episode_steps=max_episode_steps,
+                                     **env_kwargs(state))
 
 
 def send_discriminator(state: TrainState, envs) -> None:
@@ -327,7 +329,8 @@ def validate(state: TrainState, episodes: int, steps: int, **noise) -> dict:
     spec, _ = method_spec("tandem3d", state.recipe.noise, checkpoint=path, max_episode_steps=steps,
                           **{**kwargs, **noise})
     seeds = training_seeds("validation", state.recipe.seed, episodes)
-    results, _ = run_episodes(spec, episodes, seeds[0], state.recipe.num_envs, progress=False)
+    results, _ = run_episodes(spec, episodes, seeds[0], state.recipe.num_envs, progress=False,
+                              backend=state.backend, address=state.address)
     state.played("validation", seeds)
     success = float(np.mean([r["success"] for r in results]))
     actions = float(np.mean([r["actions"] for r in results]))
@@ -446,7 +449,8 @@ def trajectories(state: TrainState) -> None:
             first = len(getattr(state, kind))
             count = min(cfg.chunk, total - first)
             more = record_trajectories(explorer_file, count, steps, seeds[first], recipe.num_envs,
-                                       recovery_after=recipe.recovery_after, **env_kwargs(state))
+                                       recovery_after=recipe.recovery_after, backend=state.backend,
+                                       address=state.address, **env_kwargs(state))
             setattr(state, kind, getattr(state, kind) + more)
             state.played(phase, seeds[first:first + count])
             save_trajectories(path, state.trajectories, state.held_out)

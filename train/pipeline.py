@@ -4,6 +4,7 @@
     tandem3d train --recipe low --out runs/low --resume   # after a kill: on from the last checkpoint
     tandem3d train --recipe smoke --out /tmp/smoke        # every phase at tiny sizes
     tandem3d train --recipe low --object-dir D --object-ids a b c --out runs/mine   # a user's own meshes
+    tandem3d train --recipe low --out runs/low --backend ray --address auto   # rollouts on a Ray cluster
 
 Any recipe field can be overridden (``--ppo.total-timesteps 400000``, ``--noise high``); see
 ``train.recipes``.  A folder that holds a run is never overwritten unless ``--overwrite`` says so.
@@ -11,17 +12,19 @@ Any recipe field can be overridden (``--ppo.total-timesteps 400000``, ``--noise 
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import torch
 import tyro
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
+from tandem3d_ms.methods import check_backend
 from tandem3d_ms.train import phases as P
 from tandem3d_ms.train.ppo import ppo
 from tandem3d_ms.train.robustness import noise_fine_tune
@@ -88,26 +91,35 @@ def begun_phases(out: Path) -> set:
 
 
 def check_run(recipe: Recipe, out: Path, resume: bool = False, overwrite: bool = False, device: str = "cpu",
-              init: Optional[Path] = None) -> Optional[dict]:
-    """Refuse, before any work, settings that cannot run: the recipe, the device, the run folder and the
-    `init` checkpoint (returned loaded, or None)."""
+              init: Optional[Path] = None, backend: str = "process", address: Optional[str] = None) -> Optional[dict]:
+    """Refuse, before any work, settings that cannot run: the recipe, the device, the backend, the run folder
+    and the `init` checkpoint (returned loaded, or None)."""
     check(recipe)
     if device != "cpu" and not torch.cuda.is_available():
         raise ValueError(f"--device={device!r}, but torch finds no GPU; expected 'cpu'")
+    check_backend(backend)
+    if address is not None and backend != "ray":
+        raise ValueError(f"--address {address} needs --backend ray; got --backend {backend}")
+    if backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise ValueError("--backend ray needs Ray; expected it installed: pip install 'tandem3d-ms[ray]'")
     check_run_folder(Path(out), recipe, resume, overwrite)
     return None if init is None else load_checkpoint(init, require=("explorer", "discriminator"))
 
 
 def run(recipe: Recipe, out: Path, resume: bool = False, overwrite: bool = False, device: str = "cpu",
-        object_dir: Optional[str] = None, tensorboard: bool = True, init: Optional[Path] = None) -> Path:
+        object_dir: Optional[str] = None, tensorboard: bool = True, init: Optional[Path] = None,
+        backend: str = "process", address: Optional[str] = None) -> Path:
     """Run (or resume) every phase of `recipe` in `out`; returns the path of export.pt.  With `init`, a new
-    run starts from that checkpoint's networks (e.g. a shipped one, to train it on with PPO alone)."""
-    init_data = check_run(recipe, out, resume, overwrite, device, init)
-    return run_checked(recipe, out, resume, overwrite, device, object_dir, tensorboard, init, init_data)
+    run starts from that checkpoint's networks (e.g. a shipped one, to train it on with PPO alone).  With
+    ``backend="ray"`` the rollout envs are Ray actors and validation episodes Ray tasks (at `address`)."""
+    init_data = check_run(recipe, out, resume, overwrite, device, init, backend, address)
+    return run_checked(recipe, out, resume, overwrite, device, object_dir, tensorboard, init, init_data, backend,
+                       address)
 
 
 def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device: str, object_dir: Optional[str],
-                tensorboard: bool, init: Optional[Path], init_data: Optional[dict]) -> Path:
+                tensorboard: bool, init: Optional[Path], init_data: Optional[dict], backend: str = "process",
+                address: Optional[str] = None) -> Path:
     """`run` after `check_run` passed (`init_data`: what it returned)."""
     out = Path(out)
     if overwrite:
@@ -117,7 +129,7 @@ def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "recipe.json", (json.dumps(to_dict(recipe), indent=1) + "\n").encode())
     torch.set_num_threads(recipe.threads)
-    state = TrainState(recipe, out, device, object_dir, tensorboard)
+    state = TrainState(recipe, out, device, object_dir, tensorboard, backend, address)
     if (out / "state.pt").is_file():
         state.load()
         print(f"resumed {out} in phase {state.phase or 'none'} ({state.progress}), step {state.global_step}")
@@ -160,6 +172,10 @@ class Train:
     """start again in a folder that holds a run, deleting it"""
     device: str = "cpu"
     """the networks' device (cuda: the envs stay on CPU workers)"""
+    backend: Literal["process", "ray"] = "process"
+    """where the rollout envs and validation episodes run: worker processes, or Ray actors and tasks"""
+    address: Optional[str] = None
+    """with --backend ray: a running Ray cluster to join ('auto', or ray://host:10001); default: a local Ray"""
     object_dir: Optional[str] = None
     """folder of <id>/collision.obj meshes (default: $TANDEM3D_OBJECT_DIR, the packaged YCB meshes)"""
     tensorboard: bool = True
@@ -188,12 +204,13 @@ def main(argv: list[str] | None = None) -> Path:
     args = parse(sys.argv[1:] if argv is None else argv)
     recipe = dataclasses.replace(args.settings, name=args.recipe)
     try:
-        init_data = check_run(recipe, args.out, args.resume, args.overwrite, args.device, args.init)
+        init_data = check_run(recipe, args.out, args.resume, args.overwrite, args.device, args.init, args.backend,
+                              args.address)
     except ValueError as error:
         print(f"tandem3d train: {error}", file=sys.stderr)
         raise SystemExit(2) from None
     return run_checked(recipe, args.out, args.resume, args.overwrite, args.device, args.object_dir,
-                       args.tensorboard, args.init, init_data)
+                       args.tensorboard, args.init, init_data, args.backend, args.address)
 
 if __name__ == "__main__":  # worker processes and CoACD start processes: keep the entry point guarded
     main()

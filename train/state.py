@@ -137,8 +137,9 @@ class TrainState:
     """Networks, optimisers, buffers, generators and records of one run (see the module's docstring)."""
 
     def __init__(self, recipe: Recipe, out: Path, device: str = "cpu", object_dir: str | None = None,
-                 tensorboard: bool = True):
+                 tensorboard: bool = True, backend: str = "process", address: str | None = None):
         self.recipe, self.out, self.device, self.object_dir = recipe, Path(out), torch.device(device), object_dir
+        self.backend, self.address = backend, address  # where rollout and validation episodes run
         torch.manual_seed(recipe.seed)  # the networks' first weights too come from the run seed
         self.discriminator = Discriminator(num_objects=len(recipe.object_ids) or 10).to(self.device)
         num_actions = 12 + (self.discriminator.num_objects if recipe.all_in_one else 0)
