@@ -1,8 +1,10 @@
 """The ICP discriminator of the paper's Edge-ICP and PPO-ICP baselines (Experiments C).
 
 Each object is 1,000 evenly spaced surface points (trimesh).  A cloud of readings is registered to every
-object with trimesh's ICP from 36 initial yaws in [0, 360) (each starting with the centroids aligned); an
-object's error is the smallest root-mean-square distance (metres) after ICP over the yaws (ICP runs
+object with trimesh's ICP from 36 initial yaws in [0, 360), each starting with the x-y centroids aligned
+and the readings at the heights they were read at: the object stands upright on the table, its base at
+z = 0 up to the table's +-2 cm, so only its yaw and x-y position are unknown (aligning the centroids in z
+as well would throw away the height of a ring of readings, which tells the objects apart); an object's error is the smallest root-mean-square distance (metres) after ICP over the yaws (ICP runs
 until its mean squared error improves by less than `tolerance`, in square metres, or for
 `max_iterations`).  Objects whose error is below a threshold
 match, the threshold decaying linearly with the episode's steps (5e-3, minus 5e-5 per step); the
@@ -30,7 +32,8 @@ def even_surface_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np.
 
 class ICPDiscriminator:
     def __init__(self, meshes: list[trimesh.Trimesh], points: int = 1000, yaws: int = 36, seed: int = 0,
-                 threshold: float = 5e-3, decay: float = 5e-5, max_iterations: int = 20, tolerance: float = 1e-10):
+                 threshold: float = 5e-3, decay: float = 5e-5, max_iterations: int = 20, tolerance: float = 1e-10,
+                 keep_heights: bool = True):
         self.clouds = []
         for mesh in meshes:
             self.clouds.append(even_surface_points(mesh, points, seed))
@@ -39,6 +42,7 @@ class ICPDiscriminator:
         # trimesh's default stopping tolerance (1e-5) is for unit-sized clouds: in square metres it is
         # (3 mm)^2, which stops ICP after a step or two on these objects.
         self.tolerance = tolerance
+        self.keep_heights = keep_heights  # False: the centroids are aligned in z too
         self.num_objects = len(self.clouds)
 
     def errors(self, positions: np.ndarray) -> np.ndarray:
@@ -55,12 +59,14 @@ class ICPDiscriminator:
 
     def register(self, positions: np.ndarray, object_index: int, yaw: float) -> float:
         """The root-mean-square distance (metres) of the positions (N, 3) to object `object_index`'s points
-        after ICP from `yaw` (the centroids aligned)."""
+        after ICP from `yaw` (the x-y centroids aligned, the heights as read)."""
         cloud = self.clouds[object_index]
         c, s = np.cos(yaw), np.sin(yaw)
         initial = np.eye(4)
         initial[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
         initial[:3, 3] = cloud.mean(0) - initial[:3, :3] @ positions.mean(0)
+        if self.keep_heights:
+            initial[2, 3] = 0.0
         _, _, cost = trimesh.registration.icp(positions, cloud, initial=initial, threshold=self.tolerance,
                                               max_iterations=self.max_iterations, scale=False, reflection=False)
         # trimesh's cost is the mean squared distance to the matched object points (procrustes' weighted sum

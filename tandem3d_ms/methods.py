@@ -246,6 +246,8 @@ def spec_key(spec: EpisodeSpec) -> str:
         fields += ("new_point",)
     if spec.initial_contact:  # likewise
         fields += ("initial_contact",)
+    if METHODS[spec.method].discriminator == "icp":  # ICP from the heights as read (``icp``), not the old centroids
+        fields += ("icp_heights",)
     spec_text = repr(fields)
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 

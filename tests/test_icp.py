@@ -31,6 +31,25 @@ def test_icp_ranks_the_true_object_first_on_its_own_surface_at_a_random_yaw():
     assert np.allclose(icp.probabilities(np.zeros((0, 3)), step=0), 0.1)
 
 
+def test_icp_from_the_heights_as_read_tells_a_short_object_from_a_tall_one_of_the_same_section():
+    """Two upright cylinders of the same radius, 5 and 15 cm tall, and readings of the short one's top (the
+    top face and its rim, where a finger coming down first touches) at the short one's height.  ICP starts
+    from the heights as read: the short one fits, the tall one (no surface at that height but its side) does
+    not.  With the centroids aligned in z as well, the tall one's top fits the readings as well as the short
+    one's, and the two cannot be told apart."""
+    short, tall = (trimesh.creation.cylinder(radius=0.04, height=h, sections=64) for h in (0.05, 0.15))
+    for mesh in (short, tall):
+        mesh.apply_translation([0, 0, -mesh.bounds[0, 2]])  # base at z = 0, as the objects stand
+    angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    rim = np.stack([0.04 * np.cos(angles), 0.04 * np.sin(angles), np.full(12, 0.05)], 1)
+    face = np.stack([0.02 * np.cos(angles[::3]), 0.02 * np.sin(angles[::3]), np.full(4, 0.05)], 1)
+    readings = np.concatenate([rim, face]) + [0.03, -0.02, 0.005]  # moved in x-y, and a table 5 mm higher
+    kept = ICPDiscriminator([short, tall], yaws=4).errors(readings)
+    centred = ICPDiscriminator([short, tall], yaws=4, keep_heights=False).errors(readings)
+    assert kept[0] < 4e-3 and kept[1] > 3 * kept[0], kept
+    assert abs(centred[1] - centred[0]) < 0.5 * (kept[1] - kept[0]), (kept, centred)
+
+
 def test_icp_error_is_the_root_mean_square_distance_in_metres():
     """Readings 1 mm outside two opposite faces of a cube: no rigid move brings both sides closer, so the
     error is 1 mm (the threshold of 5 mm is read in the same unit)."""
