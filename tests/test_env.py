@@ -408,6 +408,42 @@ def test_readings_do_not_depend_on_what_ran_before_in_the_process():
     assert readings > 100
 
 
+def _rollouts_after_a_freed_env(free_one_first: bool) -> list:
+    """In one fresh process: (optionally) an env made, reset and freed, then touch-seeking rollouts of 20
+    seeds in a new env; their poses."""
+    import gc
+
+    import tandem3d_ms  # noqa: F401
+
+    if free_one_first:
+        other = make_env(noise="none")
+        other.reset(seed=2)
+        other.close()
+        del other
+        gc.collect()
+    env = make_env()
+    out = [[np.asarray(o["finger_pose"]) for o, _ in touching_rollout(env, seed, 160)] for seed in range(20)]
+    env.close()
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known: an env freed before another is made changes the new env's moves "
+                   "(seed 6 here); the new env's PhysX objects take the freed memory, and PhysX reports contacts "
+                   "in an order that follows it, on which _contacts' first-found choices depend (docs/results.md)")
+def test_a_freed_env_does_not_change_the_moves_of_the_next_one():
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    runs = []
+    for free_one_first in (False, True):
+        with ProcessPoolExecutor(1, mp_context=get_context("spawn")) as pool:
+            runs.append(pool.submit(_rollouts_after_a_freed_env, free_one_first).result())
+    for a, b in zip(*runs):
+        for pose_a, pose_b in zip(a, b):
+            np.testing.assert_array_equal(pose_a, pose_b)
+
+
 def test_missing_assets_name_the_download_command_and_variable(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match="download_asset ycb.*TANDEM3D_OBJECT_DIR"):
         gym.make("TactileRecognize-v0", object_ids=["025_mug"], object_dir=str(tmp_path))
