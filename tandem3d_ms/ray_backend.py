@@ -122,6 +122,7 @@ def ray_map(fn: Callable, jobs: list, num_workers: int, address: str | None = No
     task = ray.remote(num_cpus=1, max_retries=0)(fn)
     return _in_order(ray, [task.remote(job) for job in jobs])
 
+
 class _EnvActor:
     """One env in a Ray actor, doing what gymnasium's ``AsyncVectorEnv`` worker does with its env."""
 
