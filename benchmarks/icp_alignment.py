@@ -37,7 +37,8 @@ def main(args: Args) -> None:
         raise SystemExit(f"--episodes {args.episodes} --steps {args.steps}: expected positive numbers")
     env = make_cpu_env(noise=args.noise)
     meshes = [asset.surface for asset in env.unwrapped.object_assets]
-    modes = {"heights as read": ICPDiscriminator(meshes), "centroids aligned": ICPDiscriminator(meshes, keep_heights=False)}
+    modes = {"heights as read": ICPDiscriminator(meshes),
+             "centroids aligned": ICPDiscriminator(meshes, keep_heights=False)}
     ranks = {(mode, s): [] for mode in modes for s in args.steps}
     best = {key: Counter() for key in ranks}
     points = {s: [] for s in args.steps}

@@ -446,15 +446,13 @@ def main() -> None:
         except ValueError as error:
             print(f"tandem3d: {error}", file=sys.stderr)
             raise SystemExit(2) from None
-    if getattr(args, "address", None) is not None and args.backend != "ray":
-        print(f"tandem3d: --address {args.address} needs --backend ray; got --backend {args.backend}", file=sys.stderr)
-        raise SystemExit(2)
-    if getattr(args, "backend", None) == "ray":
+    if hasattr(args, "backend"):
+        from tandem3d_ms.vector import check_backend_flags
+
         try:
-            import ray  # noqa: F401
-        except ImportError:
-            print("tandem3d: --backend ray needs Ray; expected it installed: pip install 'tandem3d-ms[ray]'",
-                  file=sys.stderr)
+            check_backend_flags(args.backend, args.address)
+        except ValueError as error:
+            print(f"tandem3d: {error}", file=sys.stderr)
             raise SystemExit(2) from None
     from tandem3d_ms.checkpoint import CheckpointError
     from tandem3d_ms.methods import JournalError

@@ -4,7 +4,8 @@ Each object is 1,000 evenly spaced surface points (trimesh).  A cloud of reading
 object with trimesh's ICP from 36 initial yaws in [0, 360), each starting with the x-y centroids aligned
 and the readings at the heights they were read at: the object stands upright on the table, its base at
 z = 0 up to the table's +-2 cm, so only its yaw and x-y position are unknown (aligning the centroids in z
-as well would throw away the height of a ring of readings, which tells the objects apart); an object's error is the smallest root-mean-square distance (metres) after ICP over the yaws (ICP runs
+as well would throw away the height of a ring of readings, which tells the objects apart); an object's
+error is the smallest root-mean-square distance (metres) after ICP over the yaws (ICP runs
 until its mean squared error improves by less than `tolerance`, in square metres, or for
 `max_iterations`).  Objects whose error is below a threshold
 match, the threshold decaying linearly with the episode's steps (5e-3, minus 5e-5 per step); the

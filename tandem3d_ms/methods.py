@@ -31,6 +31,7 @@ import torch
 
 from tandem3d_ms.assets import ASSET_DIR
 from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch
+from tandem3d_ms.vector import check_backend
 
 CHECKPOINT_DIR = ASSET_DIR / "checkpoints"  # inside the installed package (package data), editable or not
 MAX_BELIEFS = 32  # readings per episode whose confidence an evaluation records (for its reliability plot)
@@ -283,14 +284,6 @@ def _read_journal(journal: Path, key: str) -> tuple[dict[int, dict], float, bool
             done[entry["episode"]["seed"]] = entry["episode"]
             walls[entry["run"]] = max(walls.get(entry["run"], 0.0), entry["elapsed_s"])
     return done, sum(walls.values()), bool(text) and not text.endswith("\n")
-
-
-BACKENDS = ("process", "ray")
-
-
-def check_backend(backend: str) -> None:
-    if backend not in BACKENDS:
-        raise ValueError(f"backend={backend!r}; expected one of {list(BACKENDS)}")
 
 
 def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, progress: bool = True,

@@ -3,6 +3,7 @@ process), gymnasium's AsyncVectorEnv (or one Ray actor per env: ``ray_backend.Ra
 autoreset so ``final_obs``/``final_info`` are available."""
 from __future__ import annotations
 
+import importlib.util
 from typing import Callable
 
 import gymnasium as gym
@@ -60,6 +61,24 @@ class EpisodeSeeds(gym.Wrapper):
         return obs, info
 
 
+BACKENDS = ("process", "ray")  # where envs and episodes run: worker processes, or Ray actors and tasks
+
+
+def check_backend(backend: str) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r}; expected one of {list(BACKENDS)}")
+
+
+def check_backend_flags(backend: str, address: str | None) -> None:
+    """The command line's --backend and --address, refused before any work: a known backend, an address
+    only for Ray, and Ray installed where it is asked for."""
+    check_backend(backend)
+    if address is not None and backend != "ray":
+        raise ValueError(f"--address {address} needs --backend ray; got --backend {backend}")
+    if backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise ValueError("--backend ray needs Ray; expected it installed: pip install 'tandem3d-ms[ray]'")
+
+
 def make_vec_env(num_envs: int, env_id: str = "TactileRecognize-v0", asynchronous: bool = True,
                  wrap: Callable | None = None, backend: str = "process", address: str | None = None,
                  **kwargs) -> gym.vector.VectorEnv:
@@ -67,8 +86,7 @@ def make_vec_env(num_envs: int, env_id: str = "TactileRecognize-v0", asynchronou
     ``backend="ray"``, in Ray actors, on the cluster at `address` or a local Ray)."""
     if num_envs < 1:
         raise ValueError(f"num_envs={num_envs!r}; expected a positive integer")
-    if backend not in ("process", "ray"):
-        raise ValueError(f"backend={backend!r}; expected 'process' or 'ray'")
+    check_backend(backend)
     thunks = [_env_thunk(env_id, kwargs, wrap) for _ in range(num_envs)]
     if backend == "ray":
         from tandem3d_ms.ray_backend import RayVectorEnv

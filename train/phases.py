@@ -423,7 +423,6 @@ def trajectory_prefixes(state: TrainState):
                                   state.recipe.max_points, state.rng)
 
 
-
 def trajectories(state: TrainState) -> None:
     """The explorer's own episodes as evaluation moves it (greedy, the recovery), nothing ending them; the
     discriminator is fine-tuned on every prefix of their clouds, scored as the stopper of held-out ones, and

@@ -12,7 +12,6 @@ Any recipe field can be overridden (``--ppo.total-timesteps 400000``, ``--noise 
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import shutil
 import sys
@@ -24,13 +23,13 @@ import torch
 import tyro
 
 from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
-from tandem3d_ms.methods import check_backend
 from tandem3d_ms.train import phases as P
 from tandem3d_ms.train.ppo import ppo
 from tandem3d_ms.train.robustness import noise_fine_tune
 from tandem3d_ms.train.recipes import PRESETS, Recipe, check, preset, to_dict
 from tandem3d_ms.objects import atomic_write_bytes
 from tandem3d_ms.train.state import TrainState
+from tandem3d_ms.vector import check_backend_flags
 
 RUN_FILES = ("state.pt", "recipe.json", "demonstrations.pt", "trajectories.pt", "trajectory_explorer.pt",
              "imitation.pt", "validate.pt", "best.pt", "export.pt", "progress.csv", "tensorboard")
@@ -97,11 +96,7 @@ def check_run(recipe: Recipe, out: Path, resume: bool = False, overwrite: bool =
     check(recipe)
     if device != "cpu" and not torch.cuda.is_available():
         raise ValueError(f"--device={device!r}, but torch finds no GPU; expected 'cpu'")
-    check_backend(backend)
-    if address is not None and backend != "ray":
-        raise ValueError(f"--address {address} needs --backend ray; got --backend {backend}")
-    if backend == "ray" and importlib.util.find_spec("ray") is None:
-        raise ValueError("--backend ray needs Ray; expected it installed: pip install 'tandem3d-ms[ray]'")
+    check_backend_flags(backend, address)
     check_run_folder(Path(out), recipe, resume, overwrite)
     return None if init is None else load_checkpoint(init, require=("explorer", "discriminator"))
 
