@@ -249,6 +249,7 @@ def spec_key(spec: EpisodeSpec) -> str:
         fields += ("initial_contact",)
     if METHODS[spec.method].discriminator == "icp":  # ICP from the heights as read (``icp``), not the old centroids
         fields += ("icp_heights",)
+    fields += ("sorted_contacts",)  # the env chooses among equal contacts by their own order (not PhysX's)
     spec_text = repr(fields)
     return hashlib.sha256(spec_text.encode()).hexdigest()[:20]  # short: one is written on every line
 

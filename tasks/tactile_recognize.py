@@ -559,6 +559,25 @@ class TactileRecognizeEnv(BaseEnv):
             return self._contacts(pos, rot, FINGER_CONTACT_OFFSET)
         return separation, contact
 
+    def _finger_points(self) -> list:
+        """The last step's contact points between the finger and anything, as (separation, position, other
+        entity, sign, point), sorted by separation and then position: PhysX lists them in an order that
+        follows where its objects lie in memory (an env freed before this one was made changes it), and
+        `_contacts` keeps the first of equal separations, so the order must be the points' own."""
+        points = []
+        for contact in self._px.get_contacts():
+            e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
+            if e0 is self._finger_entity:
+                other, sign = e1, 1.0  # PhysX normals point from bodies[1] to bodies[0]
+            elif e1 is self._finger_entity:
+                other, sign = e0, -1.0
+            else:
+                continue
+            points += [(float(point.separation), tuple(float(x) for x in point.position), other, sign, point)
+                       for point in contact.points]
+        points.sort(key=lambda entry: entry[:2])
+        return points
+
     def _contacts(self, pos: np.ndarray, rot: np.ndarray, offset: float):
         """`_query`'s one PhysX step with the finger's contact offset set to `offset`."""
         if offset != self._contact_offset:
@@ -568,41 +587,32 @@ class TactileRecognizeEnv(BaseEnv):
         self._px.step()
         self.counts["physx_queries"] += 1
         best, best_point, deep, deep_separation = offset, None, None, 0.0
-        for contact in self._px.get_contacts():
-            e0, e1 = contact.bodies[0].entity, contact.bodies[1].entity
-            if e0 is self._finger_entity:
-                other, sign = e1, 1.0  # PhysX normals point from bodies[1] to bodies[0]
-            elif e1 is self._finger_entity:
-                other, sign = e0, -1.0
-            else:
-                continue
-            for point in contact.points:
-                separation = point.separation
-                if separation <= BACKFACE_SEPARATION and self.collision == "convex" and \
-                        other is self._object_entities[self.object_id]:
-                    # CoACD's parts overshoot the exact surface at rims (by 4-6 mm on an 8-sided cylinder),
-                    # where PhysX reports the finger deep in a part it has not reached on the object: the
-                    # exact surface decides.  Farther outside it than the tolerance: no contact; within it:
-                    # a touch, read below; deeper inside it: a penetration, as in mesh mode.
-                    distance = self._surface_distance(self._finger_point(pos, rot, point.position)[0])
-                    if distance < -CONVEX_READING_TOLERANCE:
-                        continue
-                    if distance <= CONVEX_READING_TOLERANCE:
-                        separation = TOUCH_SEPARATION
-                if BACKFACE_SEPARATION < separation < best:
-                    best, best_point = separation, (other, point.position)
-                elif separation <= BACKFACE_SEPARATION and deep is None:
-                    # Checked poses start at most one sub-step into contact, so a deeper penetration is
-                    # either a triangle seen from behind (the far side of a thin wall: mug, bowl), whose
-                    # normal points away from the finger's axis, or a surface PhysX under-reported on
-                    # the way in, whose normal points towards it: that one blocks, without a reading.
-                    position = np.asarray(point.position, dtype=np.float64)
-                    towards_axis = pos + rot @ FINGER.axis_point(rot.T @ (position - pos)) - position
-                    if sign * float(np.dot(point.normal, towards_axis)) > 0.0 and \
-                            not self._phantom(other, position):
-                        deep = other
-                    if deep is not None:
-                        deep_separation = min(deep_separation, float(separation))
+        for separation, _, other, sign, point in self._finger_points():
+            if separation <= BACKFACE_SEPARATION and self.collision == "convex" and \
+                    other is self._object_entities[self.object_id]:
+                # CoACD's parts overshoot the exact surface at rims (by 4-6 mm on an 8-sided cylinder),
+                # where PhysX reports the finger deep in a part it has not reached on the object: the
+                # exact surface decides.  Farther outside it than the tolerance: no contact; within it:
+                # a touch, read below; deeper inside it: a penetration, as in mesh mode.
+                distance = self._surface_distance(self._finger_point(pos, rot, point.position)[0])
+                if distance < -CONVEX_READING_TOLERANCE:
+                    continue
+                if distance <= CONVEX_READING_TOLERANCE:
+                    separation = TOUCH_SEPARATION
+            if BACKFACE_SEPARATION < separation < best:
+                best, best_point = separation, (other, point.position)
+            elif separation <= BACKFACE_SEPARATION and deep is None:
+                # Checked poses start at most one sub-step into contact, so a deeper penetration is
+                # either a triangle seen from behind (the far side of a thin wall: mug, bowl), whose
+                # normal points away from the finger's axis, or a surface PhysX under-reported on
+                # the way in, whose normal points towards it: that one blocks, without a reading.
+                position = np.asarray(point.position, dtype=np.float64)
+                towards_axis = pos + rot @ FINGER.axis_point(rot.T @ (position - pos)) - position
+                if sign * float(np.dot(point.normal, towards_axis)) > 0.0 and \
+                        not self._phantom(other, position):
+                    deep = other
+                if deep is not None:
+                    deep_separation = min(deep_separation, float(separation))
         if deep is not None and (best_point is None or best > TOUCH_SEPARATION):
             return min(best, deep_separation), ("table" if deep is self._table_entity else "object", None, None)
         if best > TOUCH_SEPARATION or best_point is None:

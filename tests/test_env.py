@@ -428,10 +428,6 @@ def _rollouts_after_a_freed_env(free_one_first: bool) -> list:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="known: an env freed before another is made changes the new env's moves (seed 6 here); "
-                   "the new env's PhysX objects take the freed memory, and PhysX reports contacts in an order "
-                   "that follows it, on which _contacts' first-found choices depend (docs/results.md)")
 def test_a_freed_env_does_not_change_the_moves_of_the_next_one():
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
