@@ -205,11 +205,10 @@ def test_a_checkpoint_records_its_recovery_and_the_runner_moves_by_it_once_lost(
     runner.env.close()
 
 
-@pytest.mark.parametrize("noise", ["low"])
+@pytest.mark.parametrize("noise", ["low", "high"])
 def test_ppo_icp_moves_with_the_shipped_tandem3d_explorer(noise):
     """PPO-ICP is the TANDEM3D explorer with ICP: its checkpoint's explorer must be TANDEM3D's, weight for weight,
-    and move as TANDEM3D's does.  (Under high noise PPO-ICP keeps the backing-off explorer that the shipped
-    sliding one was trained from, docs/results.md: its 1,000 episodes take an hour of ICP.)"""
+    and move as TANDEM3D's does."""
     from tandem3d_ms.methods import checkpoint_path
 
     ours = load_checkpoint(checkpoint_path("ppo-icp", noise), require=("explorer",))

@@ -16,7 +16,7 @@ import torch
 from conftest import requires_objects
 from tandem3d_ms.checkpoint import load_checkpoint
 from tandem3d_ms.seeds import BLOCK, EVAL_SEEDS, PHASES, TRAIN_SEEDS, check_eval_seeds, training_seeds
-from tandem3d_ms.train.recipes import PRESETS, check, preset
+from tandem3d_ms.train.recipes import PRESETS, check, preset, to_dict
 
 TRAIN = [sys.executable, "-W", "ignore", "-m", "tandem3d_ms.cli", "train"]
 PHASE_NAMES = ["demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo", "noise_fine_tune"]
@@ -248,6 +248,23 @@ def test_every_shipped_learned_checkpoint_has_a_recipe():
             if method.explorer != "network":
                 assert recipe.demonstrations.explorer == method.explorer, method.name
                 assert recipe.warm_start.steps > 0 and recipe.ppo.total_timesteps == 0, method.name
+
+
+@pytest.mark.parametrize("noise", ["low", "high"])
+def test_the_shipped_tandem3d_checkpoints_are_their_recipes_exports(noise):
+    """tandem3d_<noise>.pt is `tandem3d train --recipe <noise>`'s export: its metadata names the recipe, every
+    phase ran (PPO for at least 200,000 env steps), and each setting it was trained with is the preset's
+    today (a phase added since, absent from its record, apart), so the README's command rebuilds it."""
+    from tandem3d_ms.methods import checkpoint_path
+
+    shipped = torch.load(checkpoint_path("tandem3d", noise), weights_only=True, map_location="cpu")
+    assert shipped["recipe"] == noise
+    assert [p["name"] for p in shipped["phases"]] == PHASE_NAMES[:len(shipped["phases"])]
+    steps = {p["name"]: p["env_steps"] for p in shipped["phases"]}
+    assert steps["ppo"] >= 200_000 and all(p["wall_s"] > 0 for p in shipped["phases"])
+    trained = json.loads(shipped["recipe_settings"])
+    today = json.loads(json.dumps(to_dict(preset(noise))))
+    assert {k: v for k, v in today.items() if k in trained} == trained
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
