@@ -612,7 +612,7 @@ class TactileRecognizeEnv(BaseEnv):
                         not self._phantom(other, position):
                     deep = other
                 if deep is not None:
-                    deep_separation = min(deep_separation, float(separation))
+                    deep_separation = min(deep_separation, separation)
         if deep is not None and (best_point is None or best > TOUCH_SEPARATION):
             return min(best, deep_separation), ("table" if deep is self._table_entity else "object", None, None)
         if best > TOUCH_SEPARATION or best_point is None:
