@@ -233,6 +233,28 @@ def test_a_resumed_run_must_have_its_recipe(tmp_path):
         check_run_folder(tmp_path, dataclasses.replace(recipe, all_in_one=True), resume=True, overwrite=False)
 
 
+def test_a_resumed_run_keeps_the_settings_of_the_phases_before_the_one_it_is_in(tmp_path):
+    """A run that skipped its first phases (set to 0, starting from --init) and is in PPO cannot be resumed
+    with them switched on: they would run again before PPO goes on, over PPO's networks."""
+    import dataclasses
+
+    from tandem3d_ms.checkpoint import save_checkpoint
+    from tandem3d_ms.train.pipeline import RunFolderError, check_run_folder
+    from tandem3d_ms.train.recipes import to_dict
+
+    smoke = preset("smoke")
+    skipped = dataclasses.replace(smoke, demonstrations=dataclasses.replace(smoke.demonstrations, episodes=0),
+                                  warm_start=dataclasses.replace(smoke.warm_start, steps=0))
+    (tmp_path / "recipe.json").write_text(json.dumps(to_dict(skipped)))
+    save_checkpoint(tmp_path / "state.pt", dict(phases=json.dumps([dict(name="init", env_steps=0, wall_s=0.0)]),
+                                                phase="ppo", progress=json.dumps(dict(iteration=3))))
+    with pytest.raises(RunFolderError, match="demonstrations.episodes=0, not 4"):
+        check_run_folder(tmp_path, smoke, resume=True, overwrite=False)
+    check_run_folder(tmp_path, skipped, resume=True, overwrite=False)
+    later = dataclasses.replace(skipped, noise_fine_tune=dataclasses.replace(skipped.noise_fine_tune, steps=5))
+    check_run_folder(tmp_path, later, resume=True, overwrite=False)  # the phase after PPO has not run yet
+
+
 def test_every_shipped_learned_checkpoint_has_a_recipe():
     """Each method with weights is rebuilt by a preset that trains what the method runs: a baseline's
     discriminator on its own scripted explorer's episodes, All-in-one as one network, TANDEM3D (and PPO-ICP,

@@ -35,7 +35,8 @@ RUN_FILES = ("state.pt", "recipe.json", "demonstrations.pt", "trajectories.pt", 
              "imitation.pt", "validate.pt", "best.pt", "export.pt", "progress.csv", "tensorboard")
 RESUMABLE = {"ppo.total_timesteps"}  # what a resumed run may always change: train on for longer
 PHASE_GROUPS = ("demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo", "noise_fine_tune")
-"""recipe groups named as their phases: a resumed run may change the settings of a phase it has not begun"""
+"""recipe groups named as their phases, in the order they run: a resumed run may change the settings of the
+phases after the last one it has begun"""
 
 
 class RunFolderError(ValueError):
@@ -68,14 +69,16 @@ def check_run_folder(out: Path, recipe: Recipe, resume: bool, overwrite: bool) -
         saved = {**{k: v for k, v in _flat(to_dict(Recipe())).items() if k in now},
                  **_flat(json.loads((out / "recipe.json").read_text()))}
         begun = begun_phases(out)
-        free = RESUMABLE | {k for k in saved.keys() | now.keys()
-                            if k.split(".")[0] in PHASE_GROUPS and k.split(".")[0] not in begun}
+        # a phase after every begun one has not run yet; one before (skipped at size 0) would run again now,
+        # over the networks of the phases after it
+        last = max((PHASE_GROUPS.index(p) for p in begun if p in PHASE_GROUPS), default=-1)
+        free = RESUMABLE | {k for k in saved.keys() | now.keys() if k.split(".")[0] in PHASE_GROUPS[last + 1:]}
         changed = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k) and k not in free)
         if changed:
             key = changed[0]
             raise RunFolderError(f"--resume: the run in {out} was started with {key}={saved.get(key)!r}, not "
                                  f"{now.get(key)!r}; expected the same recipe (only {sorted(RESUMABLE)} and the "
-                                 f"settings of phases not begun yet may change; begun: {sorted(begun) or 'none'})")
+                                 f"settings of the phases after the last begun one may change; begun: {sorted(begun) or 'none'})")
 
 
 def begun_phases(out: Path) -> set:
