@@ -2,8 +2,9 @@
 touches), a few iterations in a scratch folder, and where the time goes.
 
 Prints each iteration's env steps/s and the shares of env steps (pipes included), explorer inference, the
-PPO update and the discriminator updates (validation is off here).
-usage: python benchmarks/train_throughput.py [--iterations 6] [--num-envs 2] [--device cpu]
+PPO update and the discriminator updates (validation is off here), and the loop's rate: env steps over wall time
+from the second iteration on (the first includes the workers' start-up).
+usage: python benchmarks/train_throughput.py [--iterations 6] [--num-envs 2] [--device cpu] [--bf16]
 (objects: $TANDEM3D_OBJECT_DIR, else the packaged meshes)
 """
 from __future__ import annotations
@@ -26,6 +27,7 @@ if __name__ == "__main__":
     parser.add_argument("--num-envs", type=int, default=2)
     parser.add_argument("--num-steps", type=int, default=256)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--bf16", action="store_true", help="the update and discriminator steps under bfloat16 autocast")
     cli = parser.parse_args()
     low = preset("low")
     off = dict(demonstrations=dataclasses.replace(low.demonstrations, episodes=0),
@@ -35,7 +37,7 @@ if __name__ == "__main__":
                trajectories=dataclasses.replace(low.trajectories, episodes=0))
     ppo = dataclasses.replace(low.ppo, total_timesteps=cli.iterations * cli.num_envs * cli.num_steps,
                               num_steps=cli.num_steps, validation_episodes=0, critic_warmup_iterations=0,
-                              checkpoint_every=10**6)
+                              checkpoint_every=10**6, bf16=cli.bf16)
     recipe = dataclasses.replace(low, name="throughput", num_envs=cli.num_envs, ppo=ppo, **off)
     with tempfile.TemporaryDirectory() as folder:
         run(recipe, Path(folder), device=cli.device, tensorboard=False, init=SHIPPED)
@@ -44,10 +46,12 @@ if __name__ == "__main__":
     rows = rows[1:]  # the first iteration includes worker start-up
     for row in rows:
         print({k: row[k] for k in ("iteration", "steps_per_s", "success_rate", "episode_length")})
-    rate = sum(float(r["steps_per_s"]) for r in rows) / max(len(rows), 1)
+    rates = [float(r["steps_per_s"]) for r in rows]
+    rate = len(rates) / sum(1.0 / r for r in rates) if rates else float("nan")  # env steps over wall time
     totals = {k: sum(float(r[f"time_{k}"]) for r in rows) for k in PARTS}
     whole = sum(totals.values())
     print(f"\n{cli.num_envs} workers, {cli.num_steps} steps each per iteration, device {cli.device}: "
-          f"{rate:.0f} env steps/s with touches on")
+          f"{rate:.0f} env steps/s with touches on{', bf16 learner' if cli.bf16 else ''} "
+          f"(iterations 2-{cli.iterations}: {min(rates, default=0):.0f}-{max(rates, default=0):.0f})")
     for key in PARTS:
         print(f"  {key:<14} {totals[key] / whole:6.1%}")

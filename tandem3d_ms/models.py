@@ -33,16 +33,19 @@ def farthest_point_sample(xyz: torch.Tensor, mask: torch.Tensor, ratio: float) -
     far = torch.full_like(mask, False, dtype=torch.float32).masked_fill(~mask, -1.0)
     distance = torch.where(mask, (xyz - centroid[:, None]).norm(dim=-1), far)
     # The loop runs in numpy on the pairwise distances (the same float32 norms a per-step torch loop takes):
-    # its m small steps cost a few microseconds each there, against tens in torch.
-    pairwise = (xyz[:, :, None] - xyz[:, None, :]).norm(dim=-1).detach().cpu().numpy()
+    # its m small steps cost a few microseconds each there, against tens in torch.  Padded columns hold -1,
+    # so a padded row never becomes the farthest and its distance never rises.
     valid = mask.cpu().numpy()
+    with torch.no_grad():
+        pairwise = (xyz[:, :, None] - xyz[:, None, :]).norm(dim=-1).cpu().numpy()
+    pairwise[~np.broadcast_to(valid[:, None, :], pairwise.shape)] = -1.0
     rows = np.arange(xyz.shape[0])
     index = np.zeros((xyz.shape[0], m), dtype=np.int64)
     nearest = np.where(valid, np.float32(np.inf), np.float32(-1.0))
     current = distance.argmax(1).cpu().numpy()
     for i in range(m):
         index[:, i] = current
-        nearest = np.where(valid, np.minimum(nearest, pairwise[rows, current]), nearest)
+        np.minimum(nearest, pairwise[rows, current], out=nearest)
         current = nearest.argmax(1)
     index = torch.from_numpy(index).to(xyz.device)
     sample_mask = torch.arange(m, device=xyz.device)[None] < wanted[:, None]

@@ -276,7 +276,7 @@ def test_every_shipped_learned_checkpoint_has_a_recipe():
 def test_the_shipped_tandem3d_checkpoints_are_their_recipes_exports(noise):
     """tandem3d_<noise>.pt is `tandem3d train --recipe <noise>`'s export: its metadata names the recipe, every
     phase ran (PPO for at least 200,000 env steps), and each setting it was trained with is the preset's
-    today (a phase added since, absent from its record, apart), so the README's command rebuilds it."""
+    today (a phase or setting added since, absent from its record, apart: it ran as its default), so the README's command rebuilds it."""
     from tandem3d_ms.methods import checkpoint_path
 
     shipped = torch.load(checkpoint_path("tandem3d", noise), weights_only=True, map_location="cpu")
@@ -284,8 +284,10 @@ def test_the_shipped_tandem3d_checkpoints_are_their_recipes_exports(noise):
     assert [p["name"] for p in shipped["phases"]] == PHASE_NAMES[:len(shipped["phases"])]
     steps = {p["name"]: p["env_steps"] for p in shipped["phases"]}
     assert steps["ppo"] >= 200_000 and all(p["wall_s"] > 0 for p in shipped["phases"])
-    trained = json.loads(shipped["recipe_settings"])
-    today = json.loads(json.dumps(to_dict(preset(noise))))
+    from tandem3d_ms.train.pipeline import _flat
+
+    trained = _flat(json.loads(shipped["recipe_settings"]))
+    today = _flat(json.loads(json.dumps(to_dict(preset(noise)))))
     assert {k: v for k, v in today.items() if k in trained} == trained
 
 
@@ -328,6 +330,27 @@ def test_a_softened_start_policy_keeps_its_greedy_moves_and_samples_more_widely(
     entropy = lambda logits: torch.distributions.Categorical(logits=logits).entropy()  # noqa: E731
     assert torch.equal(before.argmax(-1), after.argmax(-1))
     assert (entropy(after) > entropy(before)).all()
+
+
+def test_bf16_runs_the_learners_networks_in_bfloat16_and_hands_back_float32():
+    """``--ppo.bf16``: inside `learner_precision` the encoder's layers compute in bfloat16 (the logits move by
+    about 1e-2), yet the policy's logits and values come back float32, and without it nothing changes."""
+    from tandem3d_ms.models import Explorer
+    from tandem3d_ms.train.ppo import learner_precision, policy
+
+    torch.manual_seed(0)
+    explorer = Explorer(recency=True, counters=True)
+    points, mask = torch.randn(6, 21, explorer.channels) * 0.05, torch.ones(6, 21, dtype=torch.bool)
+    reference = policy(explorer, points, mask, True, False)
+    with learner_precision(torch.device("cpu"), False):
+        off = policy(explorer, points, mask, True, False)
+    with learner_precision(torch.device("cpu"), True):
+        on = policy(explorer, points, mask, True, False)
+        encoded = explorer.encoder(points[..., :explorer.point_channels], mask)
+    assert encoded.dtype == torch.bfloat16
+    for a, b, c in zip(reference, off, on):
+        assert torch.equal(a, b) and c.dtype == torch.float32
+        assert not torch.equal(a, c) and torch.allclose(a, c, atol=0.1)
 
 
 def test_the_critic_can_be_kept_from_moving_the_policy():

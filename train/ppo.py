@@ -12,7 +12,8 @@ passes ``target_kl``.  The critic reads the encoder's features detached (``detac
 learning does not move the policy.  Truncated episodes are bootstrapped from the critic's value of their
 last observation (as ManiSkill's ppo.py does).  Every ``validate_every`` iterations the explorer is
 validated as evaluation runs it (greedy, the recovery, 2,000-step episodes) on validation seeds, and the
-best validated networks are kept in best.pt.
+best validated networks are kept in best.pt.  With ``bf16`` the update and the discriminator steps run
+under bfloat16 autocast; the rollout's log-probabilities stay float32.
 """
 from __future__ import annotations
 
@@ -74,7 +75,12 @@ def policy(explorer, points, mask, detach_critic: bool, mask_rotations: bool):
         logits = logits.clone()
         logits[:, ROTATIONS] = -1e9
     value = explorer.critic(feature.detach() if detach_critic else feature).squeeze(-1)
-    return logits, value
+    return logits.float(), value.float()  # float32 even under bf16 autocast: log-ratios need its precision
+
+
+def learner_precision(device: torch.device, bf16: bool):
+    """bfloat16 autocast around the learner's networks (``PPO.bf16``); a context that does nothing when off."""
+    return torch.autocast(device.type, torch.bfloat16, enabled=bf16)
 
 
 def soften(explorer, temperature: float) -> None:
@@ -175,7 +181,7 @@ def ppo(state: TrainState) -> None:
             b_logprobs, b_advantages, b_returns, b_values = flat(logprobs), flat(advantages), flat(returns), flat(values)
 
             # -- update (the start policy's log-probabilities, for the KL to it, once per batch)
-            with torch.no_grad():
+            with torch.no_grad(), learner_precision(device, cfg.bf16):
                 chunks = [trim(b_points[i:i + minibatch], b_mask[i:i + minibatch])
                           for i in range(0, batch_size, minibatch)]
                 start_logits = [policy(start_policy, points, mask, True, cfg.mask_rotations)[0]
@@ -189,7 +195,8 @@ def ppo(state: TrainState) -> None:
                     index = order[begin:begin + minibatch]
                     width = int(b_mask[index].sum(1).max())
                     points, mask = b_points[index, :width], b_mask[index, :width]
-                    logits, value = policy(explorer, points, mask, cfg.detach_critic, cfg.mask_rotations)
+                    with learner_precision(device, cfg.bf16):
+                        logits, value = policy(explorer, points, mask, cfg.detach_critic, cfg.mask_rotations)
                     dist = torch.distributions.Categorical(logits=logits)
                     new_logprob = dist.log_prob(b_actions[index])
                     with torch.no_grad():
@@ -218,8 +225,9 @@ def ppo(state: TrainState) -> None:
                 if stop:
                     break
             t1 = time.perf_counter()
-            stats = [batches.step(lambda n: state.buffer.sample(state.generator, n))
-                     for _ in range(cfg.disc_updates if state.buffer.size else 0)]
+            with learner_precision(device, cfg.bf16):
+                stats = [batches.step(lambda n: state.buffer.sample(state.generator, n))
+                         for _ in range(cfg.disc_updates if state.buffer.size else 0)]
             disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0)) if stats else (float("nan"),) * 2
             send_discriminator(state, envs)
             compute_threads(state, alone=False)

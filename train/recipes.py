@@ -137,6 +137,10 @@ class PPO:
     disc_learning_rate: float = 3e-5
     mask_rotations: bool = False
     """forbid the six rotation moves (the ablation of the explorer's rotations)"""
+    bf16: bool = False
+    """run the update's and the discriminator steps' networks under bfloat16 autocast (rollouts, validation and
+    exports stay float32): 1.7x faster training steps where the CPU has AMX or on a GPU, at a logit error of
+    about 0.01.  Off in the shipped recipes, which were trained in float32"""
     validate_every: int = 20
     """iterations between greedy validations (with the recovery, 2,000-step episodes, validation seeds)"""
     validation_episodes: int = 200
