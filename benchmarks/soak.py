@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 
 import numpy as np
@@ -79,6 +80,10 @@ def touch_seeking(steps: int, episode: int, collision: str = "mesh") -> dict:
         if inside.any():
             depth[inside] = query.signed_distance(local[inside])
         depths.append(depth.reshape(episode, -1).max(1))
+        worst = 1e3 * max((float(e.max()) for e in reading_errors), default=0.0)
+        print(f"touch-seeking: episode {index + 1}/{steps // episode} ({base.object_name}), {len(readings)} readings, "
+              f"worst reading so far {worst:.2f} mm off, {time.perf_counter() - start:.0f} s", file=sys.stderr,
+              flush=True)
     env.close()
     errors, depth = np.concatenate(reading_errors), np.concatenate(depths)
     return dict(part="touch-seeking", collision=collision, steps=steps // episode * episode, readings=len(errors),
