@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tandem3d_ms.methods import method_spec, run_episodes
-from tandem3d_ms.seeds import check_eval_seeds
+from tandem3d_ms.env.seeds import check_eval_seeds
+from tandem3d_ms.experiments.methods import method_spec, run_episodes
 
 
 def bootstrap(values: np.ndarray, rng: np.random.Generator, draws: int = 10_000) -> tuple[float, float]:
@@ -72,7 +72,7 @@ def main() -> dict:
           f"#actions {diff['actions']:+.1f} [{diff['actions_ci'][0]:+.1f}, {diff['actions_ci'][1]:+.1f}] "
           f"({diff['actions_relative']:+.1%})")
     if cli.json is not None:
-        from tandem3d_ms.evaluate import write_json
+        from tandem3d_ms.experiments.evaluate import write_json
 
         write_json(out, cli.json)
     return out

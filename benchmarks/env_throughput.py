@@ -26,8 +26,8 @@ import numpy as np
 
 def run_ours(object_id: str, steps: int, explorer_name: str, seed: int = 0) -> dict:
     import tandem3d_ms  # noqa: F401
-    from tandem3d_ms.explorers import EXPLORERS
-    from tandem3d_ms.wrappers import make_cpu_env
+    from tandem3d_ms.baselines.explorers import EXPLORERS
+    from tandem3d_ms.env.wrappers import make_cpu_env
 
     env = make_cpu_env(object_ids=[object_id], max_episode_steps=10**9)
     explorer = EXPLORERS[explorer_name](seed=seed)
@@ -45,7 +45,7 @@ def run_ours(object_id: str, steps: int, explorer_name: str, seed: int = 0) -> d
 
 def run_resets(count: int = 200) -> dict:
     import tandem3d_ms  # noqa: F401
-    from tandem3d_ms.wrappers import make_cpu_env
+    from tandem3d_ms.env.wrappers import make_cpu_env
 
     start = time.perf_counter()
     env = make_cpu_env()
@@ -60,7 +60,7 @@ def run_resets(count: int = 200) -> dict:
 
 
 def run_vector(workers: int, steps: int) -> dict:
-    from tandem3d_ms.vector import make_vec_env
+    from tandem3d_ms.env.vector import make_vec_env
 
     envs = make_vec_env(workers, max_episode_steps=10**9)
     envs.reset(seed=list(range(workers)))

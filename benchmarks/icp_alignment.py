@@ -4,7 +4,7 @@ usage: python benchmarks/icp_alignment.py --episodes 60 --steps 30 50 100
 
 Plays edge-follower episodes (validation-half seeds from 2^31 + 500,000, none of which evaluation plays),
 takes the readings after each of `steps` moves, and registers them to every object as Edge-ICP does
-(``tandem3d_ms.icp``: 36 yaws, 1,000 points an object), once from the heights as read (x-y centroids
+(``tandem3d_ms.baselines.icp``: 36 yaws, 1,000 points an object), once from the heights as read (x-y centroids
 aligned: the object stands on the table) and once with the centroids aligned in z too.  Prints, for each,
 how often the true object has the least error (top-1), the true object's mean rank (0 best), and which
 objects have the least error how often.
@@ -18,10 +18,10 @@ import numpy as np
 import tyro
 
 import tandem3d_ms  # noqa: F401  (registers the env)
-from tandem3d_ms.explorers import EXPLORERS
-from tandem3d_ms.icp import ICPDiscriminator
-from tandem3d_ms.seeds import TRAIN_SEEDS
-from tandem3d_ms.wrappers import make_cpu_env
+from tandem3d_ms.baselines.explorers import EXPLORERS
+from tandem3d_ms.baselines.icp import ICPDiscriminator
+from tandem3d_ms.env.seeds import TRAIN_SEEDS
+from tandem3d_ms.env.wrappers import make_cpu_env
 
 
 @dataclass

@@ -14,7 +14,7 @@ import json
 import tempfile
 from pathlib import Path
 
-from tandem3d_ms.methods import method_spec, run_episodes
+from tandem3d_ms.experiments.methods import method_spec, run_episodes
 
 CELLS = Path(__file__).resolve().parents[1] / "docs" / "results" / "table1_cells"
 

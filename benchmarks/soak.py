@@ -32,7 +32,7 @@ def resident_mb() -> float:
 
 
 def random_walk(steps: int, episode: int, collision: str = "mesh") -> dict:
-    from tandem3d_ms.wrappers import make_cpu_env
+    from tandem3d_ms.env.wrappers import make_cpu_env
 
     env = make_cpu_env(max_episode_steps=10**9, collision=collision)
     rng = np.random.default_rng(0)
@@ -53,8 +53,8 @@ def random_walk(steps: int, episode: int, collision: str = "mesh") -> dict:
 
 def touch_seeking(steps: int, episode: int, collision: str = "mesh") -> dict:
     from tandem3d_ms.agents.disco_finger import FINGER
-    from tandem3d_ms.explorers import TouchSeekingExplorer
-    from tandem3d_ms.wrappers import make_cpu_env
+    from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
+    from tandem3d_ms.env.wrappers import make_cpu_env
 
     env = make_cpu_env(noise="none", max_episode_steps=10**9, collision=collision)
     base = env.unwrapped

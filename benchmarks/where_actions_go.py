@@ -26,7 +26,7 @@ import tyro
 @dataclass
 class Args:
     method: str = "tandem3d"
-    """a method of ``tandem3d_ms.methods.METHODS`` with a learned discriminator"""
+    """a method of ``tandem3d_ms.experiments.methods.METHODS`` with a learned discriminator"""
     noise: str = "high"
     checkpoint: Optional[str] = None
     """default: the shipped checkpoint of the method and noise"""
@@ -48,7 +48,7 @@ class Args:
 def trace_episode(runner, seed: int, expert: dict | None = None) -> tuple[int, list[tuple[int, int, int, float]]]:
     """(object id, [(step, readings, prediction, confidence) after each step]) of one episode; `expert`: the
     contour expert's keyword arguments, to move with it instead of the runner's explorer."""
-    from tandem3d_ms.explorers import ContourExplorer
+    from tandem3d_ms.baselines.explorers import ContourExplorer
 
     obs, _ = runner.env.reset(seed=seed)
     act = runner.explorer(seed) if expert is None else ContourExplorer(seed=seed, **expert).act
@@ -62,7 +62,7 @@ def trace_episode(runner, seed: int, expert: dict | None = None) -> tuple[int, l
 
 
 def main(args: Args) -> None:
-    from tandem3d_ms.methods import EpisodeRunner, method_spec
+    from tandem3d_ms.experiments.methods import EpisodeRunner, method_spec
 
     spec, _ = method_spec(args.method, args.noise, checkpoint=args.checkpoint)
     runner = EpisodeRunner(spec)

@@ -9,8 +9,8 @@ import imageio.v3 as iio
 from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
 import tandem3d_ms  # noqa: F401
-from tandem3d_ms.explorers import TouchSeekingExplorer
-from tandem3d_ms.wrappers import FlatObservations
+from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
+from tandem3d_ms.env.wrappers import FlatObservations
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser()

@@ -5,8 +5,8 @@ ManiSkill and gymnasium, so ``gym.make("TactileRecognize-v0")`` and
 ``gym.make("tandem3d_ms:TactileRecognize-v0")`` both work.
 """
 from tandem3d_ms.agents import DiscoFinger, FINGER  # noqa: F401  (registers the agent)
-from tandem3d_ms.noise import NOISE_PRESETS, NoiseModel, make_noise  # noqa: F401
-from tandem3d_ms.objects import YCB10, resolve_objects  # noqa: F401
+from tandem3d_ms.env.noise import NOISE_PRESETS, NoiseModel, make_noise  # noqa: F401
+from tandem3d_ms.env.objects import YCB10, resolve_objects  # noqa: F401
 from tandem3d_ms.tasks import ACTION_NAMES, TactileRecognizeEnv  # noqa: F401  (registers the task)
 
 __version__ = "0.1.0"

@@ -12,8 +12,19 @@ from typing import Literal, Optional
 import numpy as np
 import tyro
 
-from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
-from tandem3d_ms.objects import atomic_path, atomic_write_bytes
+from tandem3d_ms.baselines.explorers import EXPLORERS
+from tandem3d_ms.env.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
+from tandem3d_ms.env.objects import atomic_path, atomic_write_bytes, load_object_set, resolve_objects
+from tandem3d_ms.env.seeds import check_eval_seeds, check_training_seeds
+from tandem3d_ms.env.vector import check_backend_flags
+from tandem3d_ms.env.wrappers import FastCPUGymWrapper, FlatObservations
+from tandem3d_ms.experiments.evaluate import evaluate, print_summary, write_json
+from tandem3d_ms.experiments.methods import EpisodeRunner, JournalError, checkpoint_path, episode_spec
+from tandem3d_ms.experiments.table import make_table, noise_sweep
+from tandem3d_ms.experiments.viz import save_readings_png
+from tandem3d_ms.learner.checkpoint import CheckpointError, export_weights, load_checkpoint
+from tandem3d_ms.train.pipeline import Train, main as train
+from tandem3d_ms.train.trajectories import record_trajectories, save_trajectories
 
 
 @dataclass
@@ -46,8 +57,6 @@ class Demo:
 
 
 def prepare_assets(args: PrepareAssets) -> list:
-    from tandem3d_ms.objects import load_object_set, resolve_objects
-
     start = time.perf_counter()
     assets = resolve_objects(load_object_set(args.object_set), args.object_dir)
     for asset in assets:
@@ -60,9 +69,6 @@ def prepare_assets(args: PrepareAssets) -> list:
 def _make_env(args: Demo, **kwargs):
     import gymnasium as gym
 
-    import tandem3d_ms  # noqa: F401  (registers the env)
-    from tandem3d_ms.objects import load_object_set
-
     env = gym.make("TactileRecognize-v0", object_ids=load_object_set(args.object_set), object_dir=args.object_dir,
                    noise=args.noise, **kwargs)
     return env
@@ -70,10 +76,6 @@ def _make_env(args: Demo, **kwargs):
 
 def demo(args: Demo) -> dict:
     from mani_skill.utils.wrappers.record import RecordEpisode
-
-    from tandem3d_ms.explorers import EXPLORERS
-    from tandem3d_ms.viz import save_readings_png
-    from tandem3d_ms.wrappers import FastCPUGymWrapper, FlatObservations
 
     prepare_assets(PrepareAssets(args.object_dir, args.object_set))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -182,14 +184,10 @@ def _noise_overrides(args) -> dict:
 
 def _shipped(checkpoint: Path | None, noise: str) -> Path:
     """`checkpoint`, or the shipped TANDEM3D checkpoint for `noise`."""
-    from tandem3d_ms.methods import checkpoint_path
-
     return checkpoint or checkpoint_path("tandem3d", noise if noise != "none" else "low")
 
 
 def run_eval(args: Eval) -> dict:
-    from tandem3d_ms.evaluate import evaluate, print_summary, write_json
-
     extra = _noise_overrides(args)
     summary = evaluate(_shipped(args.checkpoint, args.noise), noise=args.noise, episodes=args.episodes, seed=args.seed,
                        num_envs=args.num_envs, object_dir=args.object_dir, greedy=args.greedy,
@@ -206,10 +204,6 @@ def run_eval(args: Eval) -> dict:
 def render(args: Render) -> list[Path]:
     import cv2
     import imageio.v3 as iio
-
-    from tandem3d_ms.checkpoint import load_checkpoint
-    from tandem3d_ms.methods import EpisodeRunner, episode_spec
-    from tandem3d_ms.viz import save_readings_png
 
     checkpoint = _shipped(args.checkpoint, args.noise)
     data = load_checkpoint(checkpoint, require=("explorer", "discriminator"))
@@ -282,8 +276,6 @@ class Export:
 
 
 def export(args: Export) -> Path:
-    from tandem3d_ms.checkpoint import export_weights
-
     path = export_weights(args.source, args.target, discriminator_only=args.discriminator_only, greedy=args.greedy,
                           recovery_after=args.recovery_after, recovery_unstick=args.recovery_unstick,
                           recovery_new_point=args.recovery_new_point)
@@ -294,7 +286,7 @@ def export(args: Export) -> Path:
 @dataclass
 class Trajectories:
     """Record a checkpoint's explorer, moving as evaluation moves it, in episodes no discriminator ends
-    (``tandem3d_ms.trajectories``), to study or score discriminators on (the trainer records its own)."""
+    (``tandem3d_ms.train.trajectories``), to study or score discriminators on (the trainer records its own)."""
 
     out: Path = Path("runs/trajectories.pt")
     checkpoint: Optional[Path] = None
@@ -320,9 +312,6 @@ class Trajectories:
 def record(args: Trajectories) -> Path:
     import os
     import sys
-
-    from tandem3d_ms.seeds import check_training_seeds
-    from tandem3d_ms.trajectories import record_trajectories, save_trajectories
 
     held_out_seed = args.seed + args.episodes if args.held_out_seed is None else args.held_out_seed
     try:
@@ -356,7 +345,7 @@ class Table:
 
     episodes: int = 1000
     methods: tuple[MethodName, ...] = typing.get_args(MethodName)
-    """methods to evaluate (names of ``tandem3d_ms.methods.METHODS``)"""
+    """methods to evaluate (names of ``tandem3d_ms.experiments.methods.METHODS``)"""
     noises: tuple[Literal["low", "high"], ...] = ("low", "high")
     seed: int = 0
     out: Path = Path("results")
@@ -400,8 +389,6 @@ class NoiseSweep:
 
 
 def table(args: Table) -> dict:
-    from tandem3d_ms.table import make_table
-
     return make_table(list(args.methods), list(args.noises), args.episodes, args.seed, args.out,
                       num_envs=args.num_envs, checkpoint_dir=args.checkpoint_dir,
                       max_episode_steps=args.max_episode_steps, object_dir=args.object_dir, backend=args.backend,
@@ -409,8 +396,6 @@ def table(args: Table) -> dict:
 
 
 def run_noise_sweep(args: NoiseSweep) -> dict:
-    from tandem3d_ms.table import noise_sweep
-
     return noise_sweep(args.episodes, args.seed, out=args.out, contact=args.contact, localization=args.localization,
                        num_envs=args.num_envs,
                        checkpoint_dir=args.checkpoint_dir, max_episode_steps=args.max_episode_steps,
@@ -419,8 +404,6 @@ def run_noise_sweep(args: NoiseSweep) -> dict:
 
 def main() -> None:
     import sys
-
-    from tandem3d_ms.train.pipeline import Train, main as train
 
     if len(sys.argv) > 1 and sys.argv[1] == "train":  # --recipe picks the defaults the other flags override
         train(sys.argv[2:])
@@ -439,7 +422,6 @@ def main() -> None:
     args = tyro.extras.subcommand_cli_from_dict({name: cls for name, (cls, _) in commands.items()},
                                                  prog="tandem3d")
     if isinstance(args, (Eval, Render, Table, NoiseSweep)):  # evaluation plays seeds of its own half only
-        from tandem3d_ms.seeds import check_eval_seeds
 
         try:
             check_eval_seeds(args.seed, args.episodes)
@@ -447,15 +429,11 @@ def main() -> None:
             print(f"tandem3d: {error}", file=sys.stderr)
             raise SystemExit(2) from None
     if hasattr(args, "backend"):
-        from tandem3d_ms.vector import check_backend_flags
-
         try:
             check_backend_flags(args.backend, args.address)
         except ValueError as error:
             print(f"tandem3d: {error}", file=sys.stderr)
             raise SystemExit(2) from None
-    from tandem3d_ms.checkpoint import CheckpointError
-    from tandem3d_ms.methods import JournalError
 
     for _, (cls, run) in commands.items():
         if type(args) is cls:

@@ -2,7 +2,7 @@
 
 The TANDEM3D exploration environment (Xu et al., 2023) as a ManiSkill3 task on the PhysX CPU backend.
 It gives the raw tactile episode: recognition, termination by confidence and rewards belong to the learner
-(``tandem3d_ms.recognition``).
+(``tandem3d_ms.learner.recognition``).
 
 **Actions** ``Discrete(12)``: 0 +x, 1 -x, 2 +y, 3 -y, 4 +z, 5 -z (1 cm along the workspace axes), 6 +roll,
 7 -roll, 8 +pitch, 9 -pitch, 10 +yaw, 11 -yaw (15 degrees about the workspace x, y, z axes through the
@@ -13,14 +13,14 @@ workspace box (x, y in [-0.15, 0.15], z in [0, 0.35]) is refused: the finger sta
 
 **Readings**: a touch of the sensing surface (hemisphere tip and 70 mm cylinder) gives one reading: the
 point of the finger surface nearest the object and the object's outward unit normal, workspace frame.
-Touches of the mount or the table block motion without a reading.  Noise per ``tandem3d_ms.noise``; for
+Touches of the mount or the table block motion without a reading.  Noise per ``tandem3d_ms.env.noise``; for
 training, ``noise_levels=(share, contact_prob, localization_mean)`` raises one kind of it in that share of
 episodes to a level drawn up to the given one (``_episode_noise``).
 
 **Observations** (``obs_mode="state_dict"``, ManiSkill's layout, batched tensors): ``agent`` holds the
 finger (``tip_pos``, ``tip_axis``, ``finger_pose``), ``extra`` the touches (``readings`` (512, 6),
 ``num_readings``, ``new_reading``, ``reading_steps``, ``steps``); ``obs_mode="state"`` flattens them into
-one vector.  ``tandem3d_ms.wrappers.FlatObservations`` gives the flat dict that the learner reads.
+one vector.  ``tandem3d_ms.env.wrappers.FlatObservations`` gives the flat dict that the learner reads.
 ``step(None)`` makes no move.  Info values are tensors (``object_id``, ``object_pose``, ``true_readings``,
 the move's flags, ``count_*``); ``success`` and ``fail`` stay False, as naming the object is the learner's.
 
@@ -49,8 +49,8 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.types import SceneConfig, SimConfig
 
 from tandem3d_ms.agents.disco_finger import FINGER, START_QPOS, DiscoFinger
-from tandem3d_ms.noise import NoiseModel, check_noise_levels, make_noise
-from tandem3d_ms.objects import YCB10, resolve_objects
+from tandem3d_ms.env.noise import NoiseModel, check_noise_levels, make_noise
+from tandem3d_ms.env.objects import YCB10, resolve_objects
 
 ACTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z", "+roll", "-roll", "+pitch", "-pitch", "+yaw", "-yaw")
 WORKSPACE_LOW = np.array([-0.15, -0.15, 0.0])  # z: the unshifted table top; the episode's floor: _in_workspace()
@@ -776,7 +776,7 @@ class TactileRecognizeEnv(BaseEnv):
 
     def evaluate(self):
         # The env alone never names the object, so it neither succeeds nor fails: recognition and its
-        # success belong to the learner (``tandem3d_ms.recognition`` sets info["success"] when it stops).
+        # success belong to the learner (``tandem3d_ms.learner.recognition`` sets info["success"] when it stops).
         return _batched(self._info_values())
 
     def _info_values(self) -> dict:

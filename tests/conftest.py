@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import tandem3d_ms  # noqa: F401  (registers the env)
-from tandem3d_ms.objects import OBJECT_DIR_ENV, PACKAGED_OBJECT_DIR, YCB10, maniskill_ycb_dir
+from tandem3d_ms.env.objects import OBJECT_DIR_ENV, PACKAGED_OBJECT_DIR, YCB10, maniskill_ycb_dir
 
 
 def _objects_available() -> bool:
@@ -21,7 +21,7 @@ requires_objects = pytest.mark.skipif(not _objects_available(), reason=(
 
 
 def make_env(**kwargs):
-    from tandem3d_ms.wrappers import make_cpu_env
+    from tandem3d_ms.env.wrappers import make_cpu_env
 
     return make_cpu_env(**kwargs)
 
@@ -36,7 +36,7 @@ def env():
 
 def touching_rollout(env, seed: int, steps: int, explorer_seed: int | None = None, options=None):
     """Run the touch-seeking explorer; returns the per-step list of (obs, info)."""
-    from tandem3d_ms.explorers import TouchSeekingExplorer
+    from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
 
     explorer = TouchSeekingExplorer(seed=seed if explorer_seed is None else explorer_seed)
     obs, info = env.reset(seed=seed, options=options)

@@ -10,10 +10,10 @@ import pytest
 import trimesh
 
 from conftest import make_env, touching_rollout
-from tandem3d_ms.objects import (OBJECT_DIR_ENV, PACKAGED_OBJECT_DIR, YCB10, decompose, load_object_set,
+from tandem3d_ms.env.objects import (OBJECT_DIR_ENV, PACKAGED_OBJECT_DIR, YCB10, decompose, load_object_set,
                                  resolve_objects)
+from tandem3d_ms.experiments.viz import object_mesh_in_workspace
 from tandem3d_ms.tasks.tactile_recognize import CONVEX_READING_TOLERANCE
-from tandem3d_ms.viz import object_mesh_in_workspace
 
 # These tests build their fixtures from a folder of canonical meshes ($TANDEM3D_OBJECT_DIR, else the packaged ones).
 FOLDER = Path(os.environ[OBJECT_DIR_ENV]) if os.environ.get(OBJECT_DIR_ENV) else PACKAGED_OBJECT_DIR
@@ -133,7 +133,7 @@ def test_convex_collision_mode_runs(tmp_path, monkeypatch):
 
 
 def test_a_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_path):
-    from tandem3d_ms.objects import atomic_path, atomic_write_bytes
+    from tandem3d_ms.env.objects import atomic_path, atomic_write_bytes
 
     target = tmp_path / "cell.json"
     atomic_write_bytes(target, b"old")
@@ -223,7 +223,7 @@ def _press_over_rims(env, radius: float, presses: int):
     """Straight-down presses just inside the rim (edge) of the episode's object, from above: each yields
     (reading or None, the finger tip's deepest penetration of the exact mesh on the way, the mesh's query)."""
     from tandem3d_ms.agents import FINGER
-    from tandem3d_ms.viz import object_mesh_in_workspace
+    from tandem3d_ms.experiments.viz import object_mesh_in_workspace
 
     base = env.unwrapped
     out = []

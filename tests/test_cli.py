@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tandem3d_ms.methods import CHECKPOINT_DIR
+from tandem3d_ms.experiments.methods import CHECKPOINT_DIR
 
 CLI = [sys.executable, "-c", "from tandem3d_ms.cli import main; main()"]
 

@@ -6,11 +6,11 @@ import pytest
 import torch
 
 from conftest import make_env, requires_objects
-from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
+from tandem3d_ms.baselines.explorers import ContourExplorer, EdgeFollowerExplorer, InfoGainExplorer, lattice_targets
+from tandem3d_ms.learner.models import COUNTER_AGES, COUNTER_FEATURES, RECENCY_STEPS, explorer_counters, explorer_points
+from tandem3d_ms.learner.recognition import explorer_batch
+from tandem3d_ms.train.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch, step_inputs)
-from tandem3d_ms.explorers import ContourExplorer, EdgeFollowerExplorer, InfoGainExplorer, lattice_targets
-from tandem3d_ms.models import COUNTER_AGES, COUNTER_FEATURES, RECENCY_STEPS, explorer_counters, explorer_points
-from tandem3d_ms.recognition import explorer_batch
 
 
 @requires_objects
@@ -141,7 +141,7 @@ def test_demonstrations_move_as_the_expert_they_are_asked_for():
 def test_not_go_back_never_revisits_a_pose_while_a_fresh_one_is_reachable(env):
     from scipy.spatial.transform import Rotation
 
-    from tandem3d_ms.explorers import NotGoBackExplorer, lattice_targets, moved_poses, pose_key
+    from tandem3d_ms.baselines.explorers import NotGoBackExplorer, lattice_targets, moved_poses, pose_key
 
     explorer = NotGoBackExplorer(seed=0)
     obs, _ = env.reset(seed=4)
@@ -301,7 +301,7 @@ def _lost_obs(tip, age, count=1):
 
 
 def test_the_recovery_waits_for_its_steps_then_goes_up_over_and_down_the_centre_column():
-    from tandem3d_ms.explorers import DOWN, START_HEIGHT, UP, recovery_action
+    from tandem3d_ms.baselines.explorers import DOWN, START_HEIGHT, UP, recovery_action
 
     assert recovery_action(_lost_obs([0.05, 0.0, 0.1], 19), lost_after=20) is None
     assert recovery_action(_lost_obs([0.05, 0.0, 0.1], 50, count=0), lost_after=20) is None  # nothing to lose
@@ -322,7 +322,7 @@ def _side_obs(reading_steps: list[int], steps: int, normal=(1.0, 0.0, 0.0), tip=
 
 
 def test_the_unsticking_recovery_backs_off_a_repeated_touch_and_steps_away_on_its_way_up():
-    from tandem3d_ms.explorers import START_HEIGHT, UP, recovery_action
+    from tandem3d_ms.baselines.explorers import START_HEIGHT, UP, recovery_action
 
     # A touch one step after the one before: back off (-y off a side facing -y, up off a top), at once.
     assert recovery_action(_side_obs([11, 12], 12, [0, -1, 0]), lost_after=20, unstick=True) == 3
@@ -343,8 +343,8 @@ def test_a_finger_that_lost_the_object_is_brought_back_to_a_touch_on_its_surface
     come back to a reading that lies on the object."""
     import trimesh
 
-    from tandem3d_ms.explorers import DOWN, UP, recovery_action
-    from tandem3d_ms.viz import object_mesh_in_workspace
+    from tandem3d_ms.baselines.explorers import DOWN, UP, recovery_action
+    from tandem3d_ms.experiments.viz import object_mesh_in_workspace
 
     obs, info = env.reset(seed=7, options=dict(object_id=object_id))
     for _ in range(60):
@@ -419,7 +419,7 @@ def test_the_sliding_contour_expert_slides_off_a_top_without_lifting():
 def test_demonstrations_with_the_initial_contact_go_down_until_the_first_reading():
     """The baselines' recipes record Not-go-back and Info-gain with the paper's initial contact: every move
     before the first reading is straight down, and the first reading comes from it; without it they do not."""
-    from tandem3d_ms.explorers import DOWN
+    from tandem3d_ms.baselines.explorers import DOWN
 
     seeds = 2**31 + 11  # a training seed
     with_contact = record_demonstrations(2, steps=80, num_workers=2, seed=seeds, noise="none",

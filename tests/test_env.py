@@ -11,9 +11,9 @@ from scipy.spatial.transform import Rotation
 
 from conftest import make_env, requires_objects, touching_rollout
 from tandem3d_ms.agents import FINGER
+from tandem3d_ms.experiments.viz import object_mesh_in_workspace
 from tandem3d_ms.tasks.tactile_recognize import (ROTATION_STEP, TOUCH_SEPARATION, TRANSLATION_STEP,
                                                  WORKSPACE_HIGH)
-from tandem3d_ms.viz import object_mesh_in_workspace
 
 pytestmark = requires_objects
 
@@ -180,7 +180,7 @@ def test_finger_never_penetrates(env):
     for seed in range(6):
         obs, info = env.reset(seed=100 + seed)
         mesh = placed_mesh(env, info)
-        from tandem3d_ms.explorers import TouchSeekingExplorer
+        from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
         explorer = TouchSeekingExplorer(seed=seed)
         base = env.unwrapped
         for _ in range(100):
@@ -372,7 +372,7 @@ def _rollouts_after(contour_episodes: int) -> list:
     """In one fresh process: `contour_episodes` noise-free contour episodes in another env (closed after),
     then touch-seeking rollouts of 10 seeds in a new env; their poses and readings."""
     import tandem3d_ms  # noqa: F401
-    from tandem3d_ms.explorers import ContourExplorer
+    from tandem3d_ms.baselines.explorers import ContourExplorer
 
     if contour_episodes:
         other = make_env(noise="none")
@@ -584,7 +584,7 @@ def test_a_saved_state_replays_the_same_readings_poses_and_steps(noise):
     moves then give the same readings, poses and step counts, noise and its randomness included, also
     after a reset to another seed and object in between; under every noise preset, and with the training
     noise levels (an episode's own raised level)."""
-    from tandem3d_ms.explorers import TouchSeekingExplorer
+    from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
 
     env = make_env(noise="low", noise_levels=(1.0, 0.024, 0.01)) if noise == "training levels" else \
         make_env(noise=noise)

@@ -5,8 +5,8 @@ import numpy as np
 import trimesh
 
 from conftest import requires_objects
-from tandem3d_ms.icp import ICPDiscriminator
-from tandem3d_ms.objects import YCB10, resolve_objects
+from tandem3d_ms.baselines.icp import ICPDiscriminator
+from tandem3d_ms.env.objects import YCB10, resolve_objects
 
 
 @requires_objects

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from conftest import make_env, requires_objects
-from tandem3d_ms.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from tandem3d_ms.models import Discriminator, Explorer, explorer_points, farthest_point_sample
-from tandem3d_ms.recognition import RecognitionWrapper
+from tandem3d_ms.learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tandem3d_ms.learner.models import Discriminator, Explorer, explorer_points, farthest_point_sample
+from tandem3d_ms.learner.recognition import RecognitionWrapper
 from tandem3d_ms.train.ppo import gae, ppo_loss
 
 
@@ -62,9 +62,9 @@ def test_farthest_point_sampling_takes_the_ratio_of_valid_points():
 @pytest.mark.slow
 @requires_objects
 def test_discriminator_learns_synthetic_touches_far_above_chance():
-    from tandem3d_ms.noise import make_noise
-    from tandem3d_ms.objects import resolve_objects
-    from tandem3d_ms.synthetic import TouchSampler
+    from tandem3d_ms.env.noise import make_noise
+    from tandem3d_ms.env.objects import resolve_objects
+    from tandem3d_ms.learner.synthetic import TouchSampler
     from tandem3d_ms.train.state import discriminator_step
 
     names = ["005_tomato_soup_can", "021_bleach_cleanser", "024_bowl"]
@@ -124,7 +124,7 @@ class CountingDiscriminator(torch.nn.Module):
 @requires_objects
 @pytest.mark.parametrize("object_name, correct", [("006_mustard_bottle", True), ("003_cracker_box", False)])
 def test_wrapper_ends_the_episode_exactly_at_the_threshold(object_name, correct):
-    from tandem3d_ms.explorers import TouchSeekingExplorer
+    from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
 
     env = RecognitionWrapper(make_env(object_ids=["003_cracker_box", "004_sugar_box", "005_tomato_soup_can",
                                                   "006_mustard_bottle", "025_mug"]),
@@ -162,7 +162,7 @@ def test_checkpoints_refuse_missing_truncated_and_foreign_files(tmp_path):
         load_checkpoint(tmp_path / "other.pt")
     save_checkpoint(tmp_path / "wrong.pt", {"discriminator": Discriminator(num_objects=5).state_dict(),
                                             "explorer": Explorer().state_dict()})
-    from tandem3d_ms.evaluate import load_agent
+    from tandem3d_ms.learner.checkpoint import load_agent
     with pytest.raises(CheckpointError, match="discriminator does not match"):
         load_agent(tmp_path / "wrong.pt")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.pt", "good.pt", "junk.pt", "other.pt", "wrong.pt"]

@@ -1,5 +1,5 @@
 """ManiSkill's own tools on the env: a RecordEpisode trajectory replays to the same readings, the way
-ManiSkill's replay tool replays it, and that tool runs through ``python -m tandem3d_ms.replay_trajectory``."""
+ManiSkill's replay tool replays it, and that tool runs through ``python -m tandem3d_ms.env.replay_trajectory``."""
 from __future__ import annotations
 
 import pytest
@@ -15,8 +15,8 @@ from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 from mani_skill.utils.wrappers.record import RecordEpisode
 
 from conftest import requires_objects
-from tandem3d_ms.explorers import TouchSeekingExplorer
-from tandem3d_ms.wrappers import FlatObservations
+from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
+from tandem3d_ms.env.wrappers import FlatObservations
 
 pytestmark = requires_objects
 OBJECTS = ["025_mug", "006_mustard_bottle"]
@@ -66,7 +66,7 @@ def test_a_recorded_trajectory_replays_to_the_same_readings(tmp_path):
 @pytest.mark.slow
 def test_maniskills_replay_tool_runs_on_the_env(tmp_path):
     _record(tmp_path)
-    done = subprocess.run([sys.executable, "-m", "tandem3d_ms.replay_trajectory", "--traj-path",
+    done = subprocess.run([sys.executable, "-m", "tandem3d_ms.env.replay_trajectory", "--traj-path",
                            str(tmp_path / "t.h5"), "--use-env-states"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "Replayed 2 episodes" in done.stdout

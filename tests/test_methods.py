@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from conftest import make_env, requires_objects
-from tandem3d_ms.checkpoint import load_checkpoint, save_checkpoint
-from tandem3d_ms.methods import METHODS
-from tandem3d_ms.models import Discriminator, Explorer
-from tandem3d_ms.recognition import AllInOneWrapper
+from tandem3d_ms.experiments.methods import METHODS
+from tandem3d_ms.learner.checkpoint import load_checkpoint, save_checkpoint
+from tandem3d_ms.learner.models import Discriminator, Explorer
+from tandem3d_ms.learner.recognition import AllInOneWrapper
 
 
 @requires_objects
@@ -53,7 +53,7 @@ def _tiny_checkpoints(folder):
 @pytest.mark.slow
 @requires_objects
 def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tmp_path, capsys):
-    from tandem3d_ms.table import make_table, noise_sweep
+    from tandem3d_ms.experiments.table import make_table, noise_sweep
 
     _tiny_checkpoints(tmp_path)
     kwargs = dict(num_envs=1, checkpoint_dir=tmp_path, max_episode_steps=25)
@@ -75,7 +75,7 @@ def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tm
     assert capsys.readouterr().out.count(" kept (") == 2 * len(METHODS)
     # A retrained checkpoint makes its cells stale: they run again, the others are kept (PPO-ICP reads its own
     # file, ppo-icp_low.pt, which holds the TANDEM3D explorer).
-    from tandem3d_ms.checkpoint import export_weights
+    from tandem3d_ms.learner.checkpoint import export_weights
     export_weights(tmp_path / "tandem3d_low.pt", tmp_path / "tandem3d_low.pt", recovery_after=5)
     make_table(["tandem3d", "ppo-icp", "random-walk"], ["low"], episodes=2, seed=1, out=tmp_path / "results", **kwargs)
     printed = capsys.readouterr().out
@@ -103,8 +103,8 @@ def test_table_and_noise_sweep_on_a_tiny_budget_are_well_formed_and_resumable(tm
 
 @requires_objects
 def test_a_missing_checkpoint_names_the_file(tmp_path):
-    from tandem3d_ms.checkpoint import CheckpointError
-    from tandem3d_ms.methods import evaluate_method
+    from tandem3d_ms.learner.checkpoint import CheckpointError
+    from tandem3d_ms.experiments.methods import evaluate_method
 
     with pytest.raises(CheckpointError, match="not-go-back_low.pt, which does not exist.*--checkpoint-dir"):
         evaluate_method("not-go-back", "low", episodes=1, checkpoint_dir=tmp_path)
@@ -117,7 +117,7 @@ def test_a_missing_checkpoint_names_the_file(tmp_path):
 def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path, capsys):
     """Episodes run whole in worker processes; the same seeds give the same episodes with one worker or
     two, and other seeds give other episodes."""
-    from tandem3d_ms.methods import EpisodeSpec, run_episodes
+    from tandem3d_ms.experiments.methods import EpisodeSpec, run_episodes
 
     _tiny_checkpoints(tmp_path)
     spec = EpisodeSpec("tandem3d", str(tmp_path / "tandem3d_low.pt"), 0.98, 16, False,
@@ -144,7 +144,7 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path, capsy
     rerun, _ = run_episodes(other_spec, 1, seed=5, num_workers=1, progress=False, journal=journal)
     assert len(journal.read_text().splitlines()) == 6
     # A line that parses but is no journal entry is refused, naming the line and what it lacks.
-    from tandem3d_ms.methods import JournalError
+    from tandem3d_ms.experiments.methods import JournalError
     journal.write_text(journal.read_text() + json.dumps({"key": "x", "episode": {"seed": 9}}) + "\n")
     with pytest.raises(JournalError, match=r"line 7 lacks \['run', 'elapsed_s'\]"):
         run_episodes(spec, 4, seed=5, num_workers=1, progress=False, journal=journal)
@@ -155,9 +155,9 @@ def test_an_episode_depends_on_its_seed_alone_not_on_the_workers(tmp_path, capsy
 def test_a_checkpoint_records_how_its_moves_are_picked_and_render_shows_eval_episodes(tmp_path):
     """`tandem3d export --greedy` records argmax moves; eval then uses them unless told otherwise, and render
     runs the evaluation's episodes (same seed, same moves) into an mp4 and a PNG."""
-    from tandem3d_ms.checkpoint import export_weights
+    from tandem3d_ms.learner.checkpoint import export_weights
     from tandem3d_ms.cli import Render, render
-    from tandem3d_ms.methods import evaluate_method
+    from tandem3d_ms.experiments.methods import evaluate_method
 
     _tiny_checkpoints(tmp_path)
     greedy = export_weights(tmp_path / "tandem3d_low.pt", tmp_path / "greedy.pt", greedy=True)
@@ -175,9 +175,9 @@ def test_a_checkpoint_records_its_recovery_and_the_runner_moves_by_it_once_lost(
     """`tandem3d export --recovery-after N` records the recovery; eval uses it unless told otherwise (0: off);
     the episode runner's explorer then makes the recovery's move on a lost observation, and a bad value is
     refused with its name."""
-    from tandem3d_ms.checkpoint import export_weights, load_checkpoint
-    from tandem3d_ms.explorers import recovery_action
-    from tandem3d_ms.methods import EpisodeRunner, episode_spec, evaluate_method
+    from tandem3d_ms.learner.checkpoint import export_weights, load_checkpoint
+    from tandem3d_ms.baselines.explorers import recovery_action
+    from tandem3d_ms.experiments.methods import EpisodeRunner, episode_spec, evaluate_method
 
     _tiny_checkpoints(tmp_path)
     plain = tmp_path / "tandem3d_low.pt"
@@ -209,7 +209,7 @@ def test_a_checkpoint_records_its_recovery_and_the_runner_moves_by_it_once_lost(
 def test_ppo_icp_moves_with_the_shipped_tandem3d_explorer(noise):
     """PPO-ICP is the TANDEM3D explorer with ICP: its checkpoint's explorer must be TANDEM3D's, weight for weight,
     and move as TANDEM3D's does."""
-    from tandem3d_ms.methods import checkpoint_path
+    from tandem3d_ms.experiments.methods import checkpoint_path
 
     ours = load_checkpoint(checkpoint_path("ppo-icp", noise), require=("explorer",))
     tandem3d = load_checkpoint(checkpoint_path("tandem3d", noise), require=("explorer",))
@@ -225,9 +225,9 @@ def test_initial_contact_goes_down_to_the_first_reading_then_hands_over(tmp_path
     """The paper's setup: the finger first makes its initial contact at the centre. The spec says so in its
     key (a table cell run without it is another cell), and a network explorer, which makes its own
     contact, refuses it."""
-    from tandem3d_ms.explorers import DOWN, InitialContact, NotGoBackExplorer
-    from tandem3d_ms.methods import method_spec, spec_key
-    from tandem3d_ms.wrappers import make_cpu_env
+    from tandem3d_ms.baselines.explorers import DOWN, InitialContact, NotGoBackExplorer
+    from tandem3d_ms.experiments.methods import method_spec, spec_key
+    from tandem3d_ms.env.wrappers import make_cpu_env
 
     env = make_cpu_env(object_ids=["025_mug"])
     obs, _ = env.reset(seed=4)

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from conftest import make_env, requires_objects, touching_rollout
 from tandem3d_ms.agents import FINGER
-from tandem3d_ms.noise import NOISE_PRESETS, NoiseModel, displace_readings, make_noise
+from tandem3d_ms.env.noise import NOISE_PRESETS, NoiseModel, displace_readings, make_noise
 
 
 def test_presets_match_the_paper():

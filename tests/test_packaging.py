@@ -18,7 +18,7 @@ def test_a_non_editable_install_finds_the_shipped_checkpoints(tmp_path):
     build = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", *isolation,
                             "--target", str(tmp_path / "site"), str(ROOT)], capture_output=True, text=True)
     assert build.returncode == 0, build.stderr[-2000:]
-    probe = ("import sys; sys.path.insert(0, sys.argv[1]); import tandem3d_ms.methods as m; "
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); import tandem3d_ms.experiments.methods as m; "
              "p = m.checkpoint_path('tandem3d', 'low'); print(m.__file__); print(p); print(p.is_file()); "
              "print(m._shown(p))")
     result = subprocess.run([sys.executable, "-I", "-c", probe, str(tmp_path / "site")], capture_output=True, text=True,
@@ -34,7 +34,7 @@ def test_a_non_editable_install_finds_the_shipped_checkpoints(tmp_path):
                     if p.is_file() and "__pycache__" not in p.parts)
     missing = [name for name in wanted if not (installed / name).is_file()]
     assert not missing, missing
-    probe = ("import sys; sys.path.insert(0, sys.argv[1]); from tandem3d_ms import methods, objects; "
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); from tandem3d_ms.experiments import methods; from tandem3d_ms.env import objects; "
              "from tandem3d_ms.agents import disco_finger as f; "
              "paths = [methods.checkpoint_path(m, n) for m in methods.METHODS for n in ('low', 'high')]; "
              "paths += [objects.PACKAGED_OBJECT_DIR / i / 'collision.obj' for i in objects.YCB10]; "

@@ -8,8 +8,8 @@ import imageio.v3 as iio
 import numpy as np
 
 from conftest import requires_objects
-from tandem3d_ms.methods import CHECKPOINT_DIR
-from tandem3d_ms.viz import reliability_bins, success_within
+from tandem3d_ms.experiments.methods import CHECKPOINT_DIR
+from tandem3d_ms.experiments.viz import reliability_bins, success_within
 
 
 def test_success_within_counts_only_episodes_right_within_the_budget():
@@ -31,8 +31,8 @@ def test_reliability_bins_give_each_bins_mean_confidence_and_accuracy():
 @pytest.mark.slow
 @requires_objects
 def test_eval_writes_its_plots_and_episodes_record_their_beliefs(tmp_path):
-    from tandem3d_ms.evaluate import evaluate
-    from tandem3d_ms.methods import EpisodeRunner, method_spec
+    from tandem3d_ms.experiments.evaluate import evaluate
+    from tandem3d_ms.experiments.methods import EpisodeRunner, method_spec
 
     summary = evaluate(CHECKPOINT_DIR / "tandem3d_low.pt", episodes=3, seed=7, num_envs=1, progress=False,
                        plots=tmp_path / "plots")

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 @requires_objects
 def test_ray_episodes_equal_the_process_backends(tmp_path):
     from test_methods import _tiny_checkpoints
-    from tandem3d_ms.methods import EpisodeSpec, run_episodes
+    from tandem3d_ms.experiments.methods import EpisodeSpec, run_episodes
 
     _tiny_checkpoints(tmp_path)
     spec = EpisodeSpec("tandem3d", str(tmp_path / "tandem3d_low.pt"), 0.98, 16, False,
@@ -36,7 +36,7 @@ def test_ray_episodes_equal_the_process_backends(tmp_path):
 
 
 def test_bad_backend_settings_are_refused_in_one_line():
-    from tandem3d_ms.methods import run_episodes
+    from tandem3d_ms.experiments.methods import run_episodes
 
     with pytest.raises(ValueError, match="backend='dask'"):
         run_episodes(None, 1, 0, 1, backend="dask")
@@ -68,8 +68,8 @@ def test_ray_rollout_envs_step_as_the_worker_processes_do():
     autoresets and their final observations included, of the worker-process envs for the same seeds."""
     import torch
 
-    from tandem3d_ms.models import Discriminator
-    from tandem3d_ms.recognition import make_recognition_envs
+    from tandem3d_ms.learner.models import Discriminator
+    from tandem3d_ms.experiments.recognisers import make_recognition_envs
 
     torch.manual_seed(0)
     weights = Discriminator(10).state_dict()

@@ -10,8 +10,8 @@ from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 from mani_skill.utils.wrappers.record import RecordEpisode
 
 from conftest import make_env, requires_objects, touching_rollout
-from tandem3d_ms.viz import save_readings_png
-from tandem3d_ms.wrappers import FlatObservations
+from tandem3d_ms.env.wrappers import FlatObservations
+from tandem3d_ms.experiments.viz import save_readings_png
 
 pytestmark = requires_objects
 

@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from conftest import requires_objects
-from tandem3d_ms.checkpoint import load_checkpoint
-from tandem3d_ms.seeds import BLOCK, EVAL_SEEDS, PHASES, TRAIN_SEEDS, check_eval_seeds, training_seeds
+from tandem3d_ms.env.seeds import BLOCK, EVAL_SEEDS, PHASES, TRAIN_SEEDS, check_eval_seeds, training_seeds
+from tandem3d_ms.learner.checkpoint import load_checkpoint
 from tandem3d_ms.train.recipes import PRESETS, check, preset, to_dict
 
 TRAIN = [sys.executable, "-W", "ignore", "-m", "tandem3d_ms.cli", "train"]
@@ -238,7 +238,7 @@ def test_a_resumed_run_keeps_the_settings_of_the_phases_before_the_one_it_is_in(
     with them switched on: they would run again before PPO goes on, over PPO's networks."""
     import dataclasses
 
-    from tandem3d_ms.checkpoint import save_checkpoint
+    from tandem3d_ms.learner.checkpoint import save_checkpoint
     from tandem3d_ms.train.pipeline import RunFolderError, check_run_folder
     from tandem3d_ms.train.recipes import to_dict
 
@@ -259,7 +259,7 @@ def test_every_shipped_learned_checkpoint_has_a_recipe():
     """Each method with weights is rebuilt by a preset that trains what the method runs: a baseline's
     discriminator on its own scripted explorer's episodes, All-in-one as one network, TANDEM3D (and PPO-ICP,
     its explorer) by low / high."""
-    from tandem3d_ms.methods import METHODS
+    from tandem3d_ms.experiments.methods import METHODS
 
     for method in METHODS.values():
         if method.weights in ("tandem3d", "ppo-icp"):
@@ -277,7 +277,7 @@ def test_the_shipped_tandem3d_checkpoints_are_their_recipes_exports(noise):
     """tandem3d_<noise>.pt is `tandem3d train --recipe <noise>`'s export: its metadata names the recipe, every
     phase ran (PPO for at least 200,000 env steps), and each setting it was trained with is the preset's
     today (a phase or setting added since, absent from its record, apart: it ran as its default), so the README's command rebuilds it."""
-    from tandem3d_ms.methods import checkpoint_path
+    from tandem3d_ms.experiments.methods import checkpoint_path
 
     shipped = torch.load(checkpoint_path("tandem3d", noise), weights_only=True, map_location="cpu")
     assert shipped["recipe"] == noise
@@ -316,7 +316,7 @@ def test_the_dagger_buffer_keeps_every_state_in_order_across_growth_and_a_save()
 
 
 def test_a_softened_start_policy_keeps_its_greedy_moves_and_samples_more_widely():
-    from tandem3d_ms.models import Explorer
+    from tandem3d_ms.learner.models import Explorer
     from tandem3d_ms.train.ppo import policy, soften
 
     torch.manual_seed(0)
@@ -335,7 +335,7 @@ def test_a_softened_start_policy_keeps_its_greedy_moves_and_samples_more_widely(
 def test_bf16_runs_the_learners_networks_in_bfloat16_and_hands_back_float32():
     """``--ppo.bf16``: inside `learner_precision` the encoder's layers compute in bfloat16 (the logits move by
     about 1e-2), yet the policy's logits and values come back float32, and without it nothing changes."""
-    from tandem3d_ms.models import Explorer
+    from tandem3d_ms.learner.models import Explorer
     from tandem3d_ms.train.ppo import learner_precision, policy
 
     torch.manual_seed(0)
@@ -354,7 +354,7 @@ def test_bf16_runs_the_learners_networks_in_bfloat16_and_hands_back_float32():
 
 
 def test_the_critic_can_be_kept_from_moving_the_policy():
-    from tandem3d_ms.models import Explorer
+    from tandem3d_ms.learner.models import Explorer
     from tandem3d_ms.train.ppo import policy
 
     explorer = Explorer(recency=True, counters=True)
@@ -376,7 +376,7 @@ def test_the_critic_can_be_kept_from_moving_the_policy():
 def test_the_recovery_can_count_from_the_newest_new_point():
     """Pressing one spot again and again gives readings but no new point: with new_point the recovery
     starts `lost_after` steps after the last new point; without it, it waits for a step without a reading."""
-    from tandem3d_ms.explorers import START_HEIGHT, UP, newest_point_step, recovery_action
+    from tandem3d_ms.baselines.explorers import START_HEIGHT, UP, newest_point_step, recovery_action
 
     readings = np.zeros((8, 6), np.float32)
     readings[:, 3:] = [1.0, 0.0, 0.0]  # a side

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from conftest import requires_objects
-from tandem3d_ms.demonstrations import end_step
-from tandem3d_ms.evaluate import load_agent
-from tandem3d_ms.trajectories import all_prefixes, prefix_batch, record_trajectories, stopping_summary
+from tandem3d_ms.learner.checkpoint import load_agent
+from tandem3d_ms.train.demonstrations import end_step
+from tandem3d_ms.train.trajectories import all_prefixes, prefix_batch, record_trajectories, stopping_summary
 
 SHIPPED_HIGH = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / "tandem3d_high.pt"
 
@@ -19,7 +19,7 @@ SHIPPED_HIGH = Path(__file__).resolve().parents[1] / "assets" / "checkpoints" / 
 @pytest.mark.slow
 @requires_objects
 def test_a_trajectory_holds_the_episode_of_its_discriminator():
-    from tandem3d_ms.methods import EpisodeRunner, method_spec
+    from tandem3d_ms.experiments.methods import EpisodeRunner, method_spec
 
     trajectories = record_trajectories(SHIPPED_HIGH, episodes=3, steps=60, seed=0, num_workers=2, noise="high")
     assert [t["seed"] for t in trajectories] == [0, 1, 2]

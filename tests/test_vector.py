@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest import requires_objects
-from tandem3d_ms.vector import make_vec_env
+from tandem3d_ms.env.vector import make_vec_env
 
 pytestmark = requires_objects
 

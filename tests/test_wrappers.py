@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import requires_objects
-from tandem3d_ms.wrappers import ArrayObservations, FlatObservations, make_sb3_env
+from tandem3d_ms.env.wrappers import ArrayObservations, FlatObservations, make_sb3_env
 
 sb3 = pytest.importorskip("stable_baselines3")  # in the [test] extra
 
@@ -62,8 +62,8 @@ def test_the_fast_cpu_wrapper_gives_what_maniskills_gives():
     """FastCPUGymWrapper converts in one pass; values, dtypes, shapes and Python types stay ManiSkill's."""
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
-    from tandem3d_ms.explorers import TouchSeekingExplorer
-    from tandem3d_ms.wrappers import FastCPUGymWrapper
+    from tandem3d_ms.baselines.explorers import TouchSeekingExplorer
+    from tandem3d_ms.env.wrappers import FastCPUGymWrapper
 
     def same(a, b):
         if isinstance(a, (dict, tuple, list)):

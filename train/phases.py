@@ -14,19 +14,22 @@ import numpy as np
 import torch
 from torch import nn
 
-from tandem3d_ms.checkpoint import save_checkpoint
-from tandem3d_ms.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
+from tandem3d_ms.baselines.explorers import ContourExplorer
+from tandem3d_ms.env.noise import displace_readings, make_noise
+from tandem3d_ms.env.objects import YCB10, resolve_objects
+from tandem3d_ms.env.seeds import training_seeds
+from tandem3d_ms.experiments.methods import method_spec, run_episodes
+from tandem3d_ms.experiments.recognisers import make_recognition_envs
+from tandem3d_ms.learner.checkpoint import save_checkpoint
+from tandem3d_ms.learner.models import trim
+from tandem3d_ms.learner.recognition import explorer_batch, readings_batch
+from tandem3d_ms.learner.synthetic import TouchSampler
+from tandem3d_ms.train.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch)
-from tandem3d_ms.explorers import ContourExplorer
-from tandem3d_ms.methods import method_spec, run_episodes
-from tandem3d_ms.models import trim
-from tandem3d_ms.noise import displace_readings, make_noise
-from tandem3d_ms.recognition import explorer_batch, make_recognition_envs, readings_batch
-from tandem3d_ms.seeds import training_seeds
-from tandem3d_ms.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
-                                      save_trajectories, stopping_summary)
 from tandem3d_ms.train.recipes import to_dict
 from tandem3d_ms.train.state import PhaseClock, TrainState, discriminator_step
+from tandem3d_ms.train.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
+                                      save_trajectories, stopping_summary)
 
 FAILURE_COST = 500.0  # held-out and validation score: mean #actions + this x failure rate (lower is better)
 
@@ -64,9 +67,6 @@ class DiscriminatorBatches:
         self.localization = localization
         self.sampler = None
         if recipe.synthetic_fraction > 0:
-            from tandem3d_ms.objects import YCB10, resolve_objects
-            from tandem3d_ms.synthetic import TouchSampler
-
             ids = list(recipe.object_ids) or list(YCB10)
             self.sampler = TouchSampler([a.surface for a in resolve_objects(ids, state.object_dir)], seed=recipe.seed)
             self.noise = make_noise(recipe.noise, **{k: v for k, v in env_kwargs(state).items()

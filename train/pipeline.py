@@ -22,14 +22,14 @@ from typing import Annotated, Literal, Optional
 import torch
 import tyro
 
-from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
+from tandem3d_ms.env.objects import atomic_write_bytes
+from tandem3d_ms.env.vector import check_backend_flags
+from tandem3d_ms.learner.checkpoint import load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.train import phases as P
 from tandem3d_ms.train.ppo import ppo
-from tandem3d_ms.train.robustness import noise_fine_tune
 from tandem3d_ms.train.recipes import PRESETS, Recipe, check, preset, to_dict
-from tandem3d_ms.objects import atomic_write_bytes
+from tandem3d_ms.train.robustness import noise_fine_tune
 from tandem3d_ms.train.state import TrainState
-from tandem3d_ms.vector import check_backend_flags
 
 RUN_FILES = ("state.pt", "recipe.json", "demonstrations.pt", "trajectories.pt", "trajectory_explorer.pt",
              "imitation.pt", "validate.pt", "best.pt", "export.pt", "progress.csv", "tensorboard")

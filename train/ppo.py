@@ -23,8 +23,8 @@ import time
 import numpy as np
 import torch
 
-from tandem3d_ms.models import trim
-from tandem3d_ms.seeds import training_seeds
+from tandem3d_ms.env.seeds import training_seeds
+from tandem3d_ms.learner.models import trim
 from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, episode_stats,
                                       explorer_inputs, export, recognition_envs, send_discriminator, set_lr,
                                       validate)

@@ -26,8 +26,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
-from tandem3d_ms.noise import check_noise_levels
-from tandem3d_ms.seeds import check_run_seed
+from tandem3d_ms.env.noise import check_noise_levels
+from tandem3d_ms.env.seeds import check_run_seed
 
 
 @dataclass
@@ -184,7 +184,7 @@ class Recipe:
     object_ids: tuple[str, ...] = ()
     """objects to train on (default: the YCB10 set)"""
     seed: int = 0
-    """run seed in [0, 64): every phase plays episodes of its own seed block (``tandem3d_ms.seeds``)"""
+    """run seed in [0, 64): every phase plays episodes of its own seed block (``tandem3d_ms.env.seeds``)"""
     num_envs: int = 2
     """worker processes (one env each)"""
     threads: int = 1

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tandem3d_ms.checkpoint import load_checkpoint, load_state
+from tandem3d_ms.learner.checkpoint import load_checkpoint, load_state
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, set_lr, trajectory_prefixes, validate,
                                       wise_mix)
 from tandem3d_ms.train.state import PhaseClock, TrainState

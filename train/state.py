@@ -27,9 +27,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from tandem3d_ms.checkpoint import load_checkpoint, load_state, save_checkpoint
-from tandem3d_ms.models import Discriminator, Explorer, trim
-from tandem3d_ms.objects import atomic_write_bytes
+from tandem3d_ms.env.objects import atomic_write_bytes
+from tandem3d_ms.learner.checkpoint import load_checkpoint, load_state, save_checkpoint
+from tandem3d_ms.learner.models import Discriminator, Explorer, trim
 from tandem3d_ms.train.recipes import Recipe, to_dict
 
 PROGRESS_FIELDS = ["phase", "iteration", "global_step", "wall_time", "steps_per_s", "episodes", "success_rate",

@@ -10,13 +10,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
+from tandem3d_ms.env.ray_backend import RayVectorEnv
+from tandem3d_ms.env.wrappers import make_cpu_env
+
 
 def _env_thunk(env_id: str, kwargs: dict, wrap: Callable | None) -> Callable[[], gym.Env]:
     def make() -> gym.Env:
         import torch
-
-        import tandem3d_ms  # noqa: F401  (registers the env in the worker)
-        from tandem3d_ms.wrappers import make_cpu_env
 
         torch.set_num_threads(1)  # one core per worker process
         env = FreshSeeds(make_cpu_env(env_id, **kwargs))
@@ -89,8 +89,6 @@ def make_vec_env(num_envs: int, env_id: str = "TactileRecognize-v0", asynchronou
     check_backend(backend)
     thunks = [_env_thunk(env_id, kwargs, wrap) for _ in range(num_envs)]
     if backend == "ray":
-        from tandem3d_ms.ray_backend import RayVectorEnv
-
         return RayVectorEnv(thunks, address)
     if asynchronous:
         # Observations go through the pipes with the infos: gymnasium's shared-memory copy of the readings took

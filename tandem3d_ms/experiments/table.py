@@ -13,9 +13,9 @@ import io
 import json
 from pathlib import Path
 
-from tandem3d_ms.methods import METHODS, evaluate_spec, method_spec, spec_key
-from tandem3d_ms.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP
-from tandem3d_ms.objects import atomic_write_bytes
+from tandem3d_ms.env.noise import CONTACT_SWEEP, LOCALIZATION_SWEEP, NOISE_PRESETS
+from tandem3d_ms.env.objects import atomic_write_bytes
+from tandem3d_ms.experiments.methods import METHODS, evaluate_spec, method_spec, spec_key
 
 ROW_KEYS = ("method", "noise", "episodes", "success_rate", "actions_mean", "actions_std", "points_mean", "points_std")
 
@@ -149,8 +149,6 @@ def noise_sweep(episodes: int, seed: int = 0, methods: tuple[str, ...] = ("tande
                 **kwargs) -> dict:
     """The low-noise checkpoints of `methods` under more contact noise (localisation kept at low) and more
     localisation noise (contact kept at low): <out>/noise_sweep.json and <out>/noise_sweep.png."""
-    from tandem3d_ms.noise import NOISE_PRESETS
-
     low = NOISE_PRESETS["low"]
     out = Path(out)
     results = {}

@@ -8,7 +8,7 @@ random-walk    uniformly random moves                learned, trained on its own
 not-go-back    random move to an unvisited pose      learned, trained on its own episodes
 info-gain      entropy heuristic (H(p) - H(p_c))     learned, trained on its own episodes
 edge-follower  horizontal contour following          learned, trained without contact noise
-edge-icp       horizontal contour following          ICP (``tandem3d_ms.icp``)
+edge-icp       horizontal contour following          ICP (``tandem3d_ms.baselines.icp``)
 ppo-icp        the TANDEM3D explorer                 ICP
 all-in-one     one network, 12 moves + 10 guesses    (the same network: a guess ends the episode)
 tandem3d       the TANDEM3D explorer                 the co-trained TANDEM3D discriminator
@@ -21,17 +21,31 @@ TANDEM3D explorer (the same weights as ``tandem3d_<noise>.pt``'s explorer; ``ppo
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
+import time
+import uuid
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from tandem3d_ms.assets import ASSET_DIR
-from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch
-from tandem3d_ms.vector import check_backend
+from tandem3d_ms.baselines.explorers import EXPLORERS, InitialContact, recovery_action
+from tandem3d_ms.env.objects import YCB10
+from tandem3d_ms.env.ray_backend import ray_episodes
+from tandem3d_ms.env.vector import check_backend
+from tandem3d_ms.env.wrappers import make_cpu_env
+from tandem3d_ms.experiments.recognisers import recognition_env
+from tandem3d_ms.experiments.viz import save_eval_plots
+from tandem3d_ms.learner.checkpoint import (CheckpointError, check_recovery_after, discriminator_of, load_agent,
+                                            load_checkpoint)
+from tandem3d_ms.learner.recognition import DEFAULT_THRESHOLD, MAX_POINTS, explorer_batch
 
 CHECKPOINT_DIR = ASSET_DIR / "checkpoints"  # inside the installed package (package data), editable or not
 MAX_BELIEFS = 32  # readings per episode whose confidence an evaluation records (for its reliability plot)
@@ -41,7 +55,7 @@ MAX_BELIEFS = 32  # readings per episode whose confidence an evaluation records 
 class Method:
     name: str
     explorer: str
-    """a scripted explorer of ``tandem3d_ms.explorers.EXPLORERS``, or "network" (a checkpoint's explorer)"""
+    """a scripted explorer of ``tandem3d_ms.baselines.explorers.EXPLORERS``, or "network" (a checkpoint's explorer)"""
     discriminator: str
     """"network" (a checkpoint's discriminator), "icp", or "none" (all-in-one: the explorer guesses)"""
     weights: str | None
@@ -125,15 +139,6 @@ def episode_spec(method: str, checkpoint: str | Path | None, data: dict, thresho
                        bool(recovery_after) and bool(data.get("recovery_new_point", False)))
 
 
-def check_recovery_after(recovery_after) -> int | None:
-    """`recovery_after` as an int >= 0 (or None), refused with a clear error otherwise."""
-    if recovery_after is None:
-        return None
-    if isinstance(recovery_after, bool) or not isinstance(recovery_after, (int, np.integer)) or recovery_after < 0:
-        raise ValueError(f"recovery_after={recovery_after!r}; expected a number of steps >= 0 (0: no recovery)")
-    return int(recovery_after)
-
-
 class EpisodeRunner:
     """One worker's recognition env and method.  It runs whole episodes, each from its own seed: the env is
     reset with it and the explorer's randomness is seeded with it, so an episode depends on its seed alone
@@ -142,12 +147,6 @@ class EpisodeRunner:
     which cost more than the simulation itself."""
 
     def __init__(self, spec: EpisodeSpec):
-        import tandem3d_ms  # noqa: F401  (registers the env in this process)
-        from tandem3d_ms.checkpoint import load_checkpoint
-        from tandem3d_ms.evaluate import discriminator_of, load_agent
-        from tandem3d_ms.recognition import recognition_env
-        from tandem3d_ms.wrappers import make_cpu_env
-
         torch.set_num_threads(1)  # one core per worker process
         method = METHODS[spec.method]
         self.spec, self.network, discriminator = spec, None, None
@@ -162,8 +161,6 @@ class EpisodeRunner:
 
     def explorer(self, seed: int):
         """The method's explorer for one episode: observation (unbatched) -> action."""
-        from tandem3d_ms.explorers import EXPLORERS, InitialContact, recovery_action
-
         if self.network is None:
             name = METHODS[self.spec.method].explorer
             kwargs = dict(discriminator=self.discriminator, max_points=self.spec.max_points) if name == "info-gain" else {}
@@ -231,12 +228,29 @@ def _run_episode(spec: EpisodeSpec, seed: int) -> dict:
     return worker_runner(spec).run(seed)
 
 
+def summarise(episodes: list[dict], object_names=YCB10) -> dict:
+    k = len(object_names)
+    actions = np.array([e["actions"] for e in episodes], dtype=float)
+    points = np.array([e["points"] for e in episodes], dtype=float)
+    confusion = np.zeros((k, k), dtype=int)
+    for e in episodes:
+        if e["prediction"] >= 0:  # an all-in-one episode that never guessed has none
+            confusion[e["object_id"], e["prediction"]] += 1
+    counts = np.bincount([e["object_id"] for e in episodes], minlength=k)
+    per_object = {name: {"episodes": int(counts[i]),
+                         "accuracy": float(confusion[i, i] / counts[i]) if counts[i] else None}
+                  for i, name in enumerate(object_names)}
+    return dict(episodes=len(episodes), success_rate=float(np.mean([e["success"] for e in episodes])),
+                actions_mean=float(actions.mean()), actions_std=float(actions.std()),
+                points_mean=float(points.mean()), points_std=float(points.std()),
+                terminated_by_confidence=float(np.mean([e["terminated"] for e in episodes])),
+                per_object=per_object, confusion=confusion.tolist(), objects=list(object_names))
+
+
 def spec_key(spec: EpisodeSpec) -> str:
     """What a set of episodes (a journal's, a saved table cell's) was run with: the spec, with the
     checkpoint's content in place of its path (a file retrained under the same name must not pass its old
     episodes off as new ones, and the same file elsewhere is the same method)."""
-    import hashlib
-
     digest = None if spec.checkpoint is None else hashlib.sha256(Path(spec.checkpoint).read_bytes()).hexdigest()[:16]
     fields = (spec.method, digest, spec.threshold, spec.max_points, spec.greedy, spec.env_kwargs)
     if spec.recovery_after is not None:  # only then, so journals from before the field keep their key
@@ -291,16 +305,13 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
                  journal: str | Path | None = None, backend: str = "process",
                  address: str | None = None) -> tuple[list[dict], float]:
     """Episodes with seeds seed, seed + 1, ..., seed + episodes - 1, in `num_workers` worker processes (or,
-    with ``backend="ray"``, as Ray tasks: ``tandem3d_ms.ray_backend``; `address` joins a cluster): one dict
+    with ``backend="ray"``, as Ray tasks: ``tandem3d_ms.env.ray_backend``; `address` joins a cluster): one dict
     per episode (``EpisodeRunner.run``), in seed order, and the wall time in seconds.
 
     With a `journal` (a JSON-lines file) every finished episode is appended to it as it comes, and a run
     interrupted at any point (kill -9 included) continues from there: episodes already in the journal
     are not run again, and the wall time adds up over the runs.  Since episode i depends on its seed
     alone, a longer run with the same seed continues a shorter one's journal."""
-    import time
-    import uuid
-
     check_backend(backend)
     start = time.perf_counter()
     seeds = range(seed, seed + episodes)
@@ -316,8 +327,6 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
     todo = [s for s in seeds if s not in done]
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=episodes, initial=len(results), unit="episode", dynamic_ncols=True)
     finished = (_ray_episodes if backend == "ray" else _process_episodes)(spec, todo, num_workers, address)
     try:
@@ -339,9 +348,6 @@ def run_episodes(spec: EpisodeSpec, episodes: int, seed: int, num_workers: int, 
 
 def _process_episodes(spec: EpisodeSpec, seeds: list[int], num_workers: int, address: str | None = None):
     """The episodes of `seeds` as they finish, in a pool of worker processes (`address` unused)."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from multiprocessing import get_context
-
     if not seeds:
         return
     # forkserver: SAPIEN and torch are not fork-safe once loaded; the workers are not daemons, so CoACD
@@ -356,10 +362,8 @@ def _process_episodes(spec: EpisodeSpec, seeds: list[int], num_workers: int, add
 
 
 def _ray_episodes(spec: EpisodeSpec, seeds: list[int], num_workers: int, address: str | None = None):
-    from tandem3d_ms.ray_backend import ray_episodes
-
     if seeds:
-        yield from ray_episodes(spec, seeds, num_workers, address)
+        yield from ray_episodes(_run_episode, spec, seeds, num_workers, address)
 
 
 def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None = None,
@@ -370,9 +374,6 @@ def method_spec(method: str, noise: str = "low", checkpoint: str | Path | None =
     """The spec that runs `method` under `noise`, and its checkpoint (the given one, else the shipped one);
     the checkpoint is loaded here, so that a bad one is refused before any worker starts.  With
     `initial_contact` a scripted explorer starts with ``explorers.InitialContact``."""
-    from tandem3d_ms.checkpoint import CheckpointError, load_checkpoint
-    from tandem3d_ms.evaluate import discriminator_of, load_agent
-
     if method not in METHODS:
         raise ValueError(f"method={method!r}; expected one of {list(METHODS)}")
     spec = METHODS[method]
@@ -414,13 +415,11 @@ def evaluate_method(method: str, noise: str = "low", episodes: int = 1000, seed:
 def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000, seed: int = 0,
                   num_envs: int | None = None, progress: bool = True, journal: str | Path | None = None,
                   backend: str = "process", address: str | None = None, plots: str | Path | None = None) -> dict:
-    """``evaluate.summarise``'s dict of `run_spec`'s episodes (`path`: its checkpoint, from ``method_spec``),
+    """``summarise``'s dict of `run_spec`'s episodes (`path`: its checkpoint, from ``method_spec``),
     plus the method, settings and the key of what it ran (``spec_key``), over the episodes with seeds
     seed .. seed + episodes - 1, in `num_envs` worker processes (default: one per core; the numbers do not
     depend on it).  With a `journal` an interrupted evaluation continues where it stopped
     (``run_episodes``)."""
-    from tandem3d_ms.evaluate import summarise
-
     num_envs = num_envs or max(1, min(os.cpu_count() or 1, episodes))
     results, wall = run_episodes(run_spec, episodes, seed, num_envs, progress, journal, backend, address)
     env_kwargs = dict(run_spec.env_kwargs)
@@ -436,7 +435,5 @@ def evaluate_spec(run_spec: EpisodeSpec, path: Path | None, episodes: int = 1000
                    spec_key=spec_key(run_spec),
                    **noise_kwargs)
     if plots is not None:
-        from tandem3d_ms.viz import save_eval_plots
-
         summary["plots"] = [str(p) for p in save_eval_plots(results, summary, plots)]
     return summary

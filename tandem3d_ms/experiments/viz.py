@@ -9,6 +9,8 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from tandem3d_ms.env.objects import atomic_path
+
 
 def object_mesh_in_workspace(mesh: trimesh.Trimesh, object_pose: np.ndarray) -> trimesh.Trimesh:
     """The canonical-frame mesh placed at object_pose (position + quaternion w, x, y, z)."""
@@ -56,7 +58,6 @@ def save_readings_png(path: str | Path, readings: np.ndarray, mesh: trimesh.Trim
     ax.set_zlabel("z [m]")
     ax.set_title("\n".join(textwrap.wrap(title or f"{len(readings)} readings", 48)), fontsize=10)
     fig.tight_layout()
-    from tandem3d_ms.objects import atomic_path
 
     with atomic_path(Path(path)) as tmp:
         fig.savefig(tmp)
@@ -92,8 +93,6 @@ def save_eval_plots(episodes: list[dict], summary: dict, out_dir: str | Path) ->
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from tandem3d_ms.objects import atomic_path
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from tandem3d_ms.noise import NoiseModel
+from tandem3d_ms.env.noise import NoiseModel
 
 
 class TouchSampler:

@@ -1,7 +1,7 @@
 """Recorded episodes of a scripted explorer, to warm-start the learner before PPO.
 
 The simulator alone is cheap (hundreds of steps per second per core); the networks are what costs on a
-CPU.  So the trainer can first record episodes of a scripted explorer (``tandem3d_ms.explorers``, the
+CPU.  So the trainer can first record episodes of a scripted explorer (``tandem3d_ms.baselines.explorers``, the
 trainer's contour expert by default), with no network in the loop, and use them twice:
 
 * every prefix of an episode's readings is a labelled cloud of the kind the env really produces (reachable
@@ -23,19 +23,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tandem3d_ms.checkpoint import load_checkpoint, save_checkpoint
-from tandem3d_ms.explorers import last_is_novel
-from tandem3d_ms.models import COUNTER_FEATURES, Discriminator, explorer_counters, explorer_points
-from tandem3d_ms.recognition import readings_batch
+from tandem3d_ms.baselines.explorers import EXPLORERS, InitialContact, last_is_novel
+from tandem3d_ms.env.ray_backend import ray_map
+from tandem3d_ms.env.wrappers import make_cpu_env
+from tandem3d_ms.learner.checkpoint import load_checkpoint, save_checkpoint
+from tandem3d_ms.learner.models import COUNTER_FEATURES, Discriminator, explorer_counters, explorer_points
+from tandem3d_ms.learner.recognition import readings_batch
 
 
 def _record(job: tuple) -> list[dict]:
     seeds, steps, explorer_name, explorer_kwargs, initial_contact, env_kwargs = job
-
-    import tandem3d_ms  # noqa: F401  (registers the env in this process)
-    from tandem3d_ms.explorers import EXPLORERS, InitialContact
-    from tandem3d_ms.wrappers import make_cpu_env
-
     torch.set_num_threads(1)
     env = make_cpu_env(max_episode_steps=steps + 1, **env_kwargs)
     demos = []
@@ -70,7 +67,7 @@ def _record(job: tuple) -> list[dict]:
 def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2, explorer: str = "edge-follower",
                           explorer_kwargs: dict | None = None, seed: int = 0, initial_contact: bool = False,
                           backend: str = "process", address: str | None = None, **env_kwargs) -> list[dict]:
-    """`episodes` episodes of `steps` moves of a scripted explorer (a name of ``tandem3d_ms.explorers.EXPLORERS``,
+    """`episodes` episodes of `steps` moves of a scripted explorer (a name of ``tandem3d_ms.baselines.explorers.EXPLORERS``,
     built with `explorer_kwargs`), over `num_workers` processes (``backend="ray"``: Ray tasks, at `address`).
     Episode k has seed `seed` + k (the env's reset and the explorer's randomness), whatever the number of
     workers.  With `initial_contact` the finger first goes down at the centre to its first reading
@@ -79,16 +76,12 @@ def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2,
     for name, value in dict(episodes=episodes, steps=steps, num_workers=num_workers).items():
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name}={value!r}; expected a positive integer")
-    from tandem3d_ms.explorers import EXPLORERS
-
     if explorer not in EXPLORERS:
         raise ValueError(f"explorer={explorer!r}; expected one of {sorted(EXPLORERS)}")
     seeds = np.arange(seed, seed + episodes)
     jobs = [(list(part), steps, explorer, dict(explorer_kwargs or {}), bool(initial_contact), env_kwargs)
             for part in np.array_split(seeds, min(num_workers, episodes))]
     if backend == "ray":
-        from tandem3d_ms.ray_backend import ray_map
-
         return [demo for demos in ray_map(_record, jobs, num_workers, address) for demo in demos]
     if len(jobs) == 1:
         return _record(jobs[0])

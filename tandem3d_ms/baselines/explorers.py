@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from tandem3d_ms.agents.disco_finger import START_QPOS
+from tandem3d_ms.env.readings import SIDE_NORMAL_Z, contour_counts
 
 # Actions (see tandem3d_ms.tasks.ACTION_NAMES): 2 * axis for +, 2 * axis + 1 for -.
 DOWN = 5
@@ -342,24 +343,11 @@ class InfoGainExplorer:
 EXPLORERS["info-gain"] = InfoGainExplorer
 
 
-SIDE_NORMAL_Z = 0.7  # the contour expert's split: a reading whose normal has |z| below this is on a side,
-# one with z at or above it on top
-
-
 def touched_at_once(obs: dict) -> bool:
     """Whether the newest reading came one step after the one before it: the move that gave it touched at
     once and went (almost) nowhere, so the finger is to back off before anything else."""
     count, steps = int(obs["num_readings"]), np.asarray(obs["reading_steps"])
     return count >= 2 and int(steps[count - 1]) - int(steps[count - 2]) == 1
-
-
-def contour_counts(readings: np.ndarray) -> tuple[int, int]:
-    """(side readings, run of top readings at the end) among `readings` (N, 6, oldest first), as the contour
-    expert counts them (``models.explorer_counters`` hands the same counts to the explorer network)."""
-    normal_z = np.asarray(readings, dtype=np.float64)[:, 5]
-    on_top = normal_z[::-1] >= SIDE_NORMAL_Z
-    tops = len(on_top) if on_top.all() else int(np.argmin(on_top))
-    return int((np.abs(normal_z) < SIDE_NORMAL_Z).sum()), tops
 
 
 class ContourExplorer:

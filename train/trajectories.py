@@ -11,26 +11,30 @@ That makes two things cheap:
 * scoring a discriminator as the episode's stopper (success rate, #actions) on held-out trajectories,
   without running the simulator again (``stopping_summary``).
 
-A trajectory is a dict of numpy arrays in the demonstrations' format (``tandem3d_ms.demonstrations``):
+A trajectory is a dict of numpy arrays in the demonstrations' format (``tandem3d_ms.train.demonstrations``):
 ``seed``, ``label`` (object id), ``steps`` (moves recorded), ``readings`` (R, 6, in arrival order) and
 ``reading_steps`` (R,: the step, from 1, that produced each reading).
 """
 from __future__ import annotations
 
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
-from tandem3d_ms.demonstrations import end_step
-from tandem3d_ms.models import Discriminator
+from tandem3d_ms.env.ray_backend import ray_trajectories
+from tandem3d_ms.experiments.methods import method_spec, worker_runner
+from tandem3d_ms.learner.checkpoint import load_checkpoint, save_checkpoint
+from tandem3d_ms.learner.models import Discriminator
+from tandem3d_ms.train.demonstrations import _random_yaw, end_step
 
 NEVER = 1.0  # a threshold no confidence passes: the recording runs to its step limit
 
 
 def _trajectory(spec, seed: int) -> dict:
-    from tandem3d_ms.methods import worker_runner
-
     obs, _, info = worker_runner(spec).play(seed)
     count = int(obs["num_readings"])
     if count >= len(obs["readings"]):
@@ -50,11 +54,6 @@ def record_trajectories(checkpoint: str | Path, episodes: int, steps: int = 100,
     `steps` moves each with no discriminator ending them, in `num_workers` processes (``backend="ray"``: Ray
     tasks, at `address`).  An episode depends on its seed alone, so the same arguments give the same
     trajectories."""
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
-    from tandem3d_ms.methods import method_spec
-
     for name, value in dict(episodes=episodes, steps=steps, num_workers=num_workers).items():
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name}={value!r}; expected a positive integer")
@@ -62,13 +61,9 @@ def record_trajectories(checkpoint: str | Path, episodes: int, steps: int = 100,
                           greedy=greedy, recovery_after=recovery_after, **env_kwargs)
     seeds = range(seed, seed + episodes)
     if backend == "ray":
-        from tandem3d_ms.ray_backend import ray_trajectories
-
-        return ray_trajectories(spec, list(seeds), num_workers, address)
+        return ray_trajectories(_trajectory, spec, list(seeds), num_workers, address)
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=episodes, unit="trajectory", dynamic_ncols=True)
     out = []
     with ProcessPoolExecutor(min(num_workers, episodes), mp_context=get_context("forkserver")) as pool:
@@ -92,8 +87,6 @@ def prefix_batch(trajectories: list[dict], prefixes: np.ndarray, max_points: int
     """The clouds of `prefixes` ((B, 2) rows of `all_prefixes`): the most recent `max_points` readings of each,
     as the recognition episode shows them (clouds (B, P, 6), mask (B, P), labels (B,)); with `rng` each is
     turned by a random yaw (the env's object yaw is uniform, so it is a cloud the env could give)."""
-    from tandem3d_ms.demonstrations import _random_yaw
-
     clouds = np.zeros((len(prefixes), max_points, 6), np.float32)
     mask = np.zeros((len(prefixes), max_points), bool)
     labels = np.zeros(len(prefixes), np.int64)
@@ -128,7 +121,6 @@ def stopping_summary(discriminator: Discriminator, trajectories: list[dict], thr
 
 def save_trajectories(path: str | Path, trajectories: list[dict], held_out: list[dict]) -> Path:
     """Atomically, as tensors (so ``torch.load(weights_only=True)`` reads them back)."""
-    from tandem3d_ms.checkpoint import save_checkpoint
 
     as_tensors = lambda t: {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in t.items()}  # noqa: E731
     return save_checkpoint(path, dict(trajectories=[as_tensors(t) for t in trajectories],
@@ -137,8 +129,6 @@ def save_trajectories(path: str | Path, trajectories: list[dict], held_out: list
 
 def load_trajectories(path: str | Path) -> tuple[list[dict], list[dict]]:
     """(trajectories, held-out trajectories) saved by `save_trajectories`."""
-    from tandem3d_ms.checkpoint import load_checkpoint
-
     data = load_checkpoint(path, require=("trajectories", "held_out"))
     as_numpy = lambda t: {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in t.items()}  # noqa: E731
     return [as_numpy(t) for t in data["trajectories"]], [as_numpy(t) for t in data["held_out"]]

@@ -96,8 +96,6 @@ class FastCPUGymWrapper(CPUGymWrapper):
 
 def make_cpu_env(env_id: str = "TactileRecognize-v0", **kwargs) -> gym.Env:
     """One env as the project's code reads it: numpy, unbatched, the flat dict (`kwargs` go to ``gym.make``)."""
-    import tandem3d_ms  # noqa: F401  (registers the env)
-
     return FlatObservations(FastCPUGymWrapper(gym.make(env_id, **kwargs)))
 
 

@@ -1,9 +1,10 @@
 """Ray for ``--backend ray`` (``pip install tandem3d-ms[ray]``): whole recognition episodes as Ray tasks
 (evaluation, tables, the trainer's validation), and a vector env of Ray actors (the trainer's rollouts).
 
-Each task runs one episode in a Ray worker process, which keeps one env (``methods.worker_runner``) for
-every later episode of the same spec, as the process backend's workers do; an episode depends on its seed
-alone, so both backends give the same episodes.  The checkpoint's bytes travel through Ray's object store,
+Each task runs ``play(spec, seed)`` (a module-level function of the caller: ``methods`` plays an
+episode with a runner that keeps one env for every later episode of the same spec in that Ray worker
+process, as the process backend's workers do); an episode depends on its seed alone, so both backends
+give the same episodes.  The checkpoint's bytes travel through Ray's object store,
 so a worker on another machine needs the installed package (with its meshes) but not the file; a folder
 given as ``object_dir`` must exist on every machine.  ``address=None`` starts a local Ray with
 `num_workers` CPUs; ``address="auto"`` (or ``ray://host:10001``) joins a running cluster (``ray start --head``).
@@ -22,6 +23,8 @@ from typing import Callable, Iterator
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
+
+from tandem3d_ms.env.objects import atomic_write_bytes, cache_dir
 
 
 def init_ray(num_cpus: int, address: str | None = None):
@@ -46,9 +49,7 @@ def _local_checkpoint(path: str, digest: str, blob_ref: list) -> str:
         return _LOCAL_CHECKPOINTS[digest]
     local = Path(path)
     if not (local.is_file() and hashlib.sha256(local.read_bytes()).hexdigest() == digest):
-        import ray
-
-        from tandem3d_ms.objects import atomic_write_bytes, cache_dir
+        import ray  # only where Ray runs (an optional dependency)
 
         local = cache_dir() / "checkpoints" / f"{digest}.pt"
         if not local.is_file():
@@ -64,16 +65,8 @@ def _localised(spec, digest: str | None, blob_ref: list):
     return spec
 
 
-def _run_episode(spec, seed: int, digest: str | None, blob_ref: list) -> dict:
-    from tandem3d_ms.methods import worker_runner
-
-    return worker_runner(_localised(spec, digest, blob_ref)).run(seed)
-
-
-def _play_trajectory(spec, seed: int, digest: str | None, blob_ref: list) -> dict:
-    from tandem3d_ms.trajectories import _trajectory
-
-    return _trajectory(_localised(spec, digest, blob_ref), seed)
+def _play(play: Callable, spec, seed: int, digest: str | None, blob_ref: list) -> dict:
+    return play(_localised(spec, digest, blob_ref), seed)
 
 
 def _shared_checkpoint(ray, spec) -> tuple[str | None, list]:
@@ -93,12 +86,13 @@ def _in_order(ray, refs: list) -> list:
         raise
 
 
-def ray_episodes(spec, seeds: list[int], num_workers: int, address: str | None = None) -> Iterator[dict]:
-    """The episodes of `seeds`, each as it finishes (in any order), run as Ray tasks of one CPU each."""
+def ray_episodes(play: Callable, spec, seeds: list[int], num_workers: int,
+                 address: str | None = None) -> Iterator[dict]:
+    """``play(spec, seed)`` of each seed, each as it finishes (in any order), as Ray tasks of one CPU each."""
     ray = init_ray(num_workers, address)
     digest, blob_ref = _shared_checkpoint(ray, spec)
-    task = ray.remote(num_cpus=1, max_retries=0)(_run_episode)
-    pending = [task.remote(spec, s, digest, blob_ref) for s in seeds]
+    task = ray.remote(num_cpus=1, max_retries=0)(_play)
+    pending = [task.remote(play, spec, s, digest, blob_ref) for s in seeds]
     try:
         while pending:
             finished, pending = ray.wait(pending, num_returns=1)
@@ -108,12 +102,13 @@ def ray_episodes(spec, seeds: list[int], num_workers: int, address: str | None =
             ray.cancel(ref, force=True)
 
 
-def ray_trajectories(spec, seeds: list[int], num_workers: int, address: str | None = None) -> list[dict]:
-    """``trajectories._trajectory`` of each seed as Ray tasks of one CPU each, in seed order."""
+def ray_trajectories(play: Callable, spec, seeds: list[int], num_workers: int,
+                     address: str | None = None) -> list[dict]:
+    """``play(spec, seed)`` of each seed as Ray tasks of one CPU each, in seed order."""
     ray = init_ray(num_workers, address)
     digest, blob_ref = _shared_checkpoint(ray, spec)
-    task = ray.remote(num_cpus=1, max_retries=0)(_play_trajectory)
-    return _in_order(ray, [task.remote(spec, s, digest, blob_ref) for s in seeds])
+    task = ray.remote(num_cpus=1, max_retries=0)(_play)
+    return _in_order(ray, [task.remote(play, spec, s, digest, blob_ref) for s in seeds])
 
 
 def ray_map(fn: Callable, jobs: list, num_workers: int, address: str | None = None) -> list:

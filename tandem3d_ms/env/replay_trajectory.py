@@ -1,5 +1,5 @@
 """ManiSkill's trajectory replay (``mani_skill.trajectory.replay_trajectory``) with TactileRecognize-v0
-registered: ``python -m tandem3d_ms.replay_trajectory --traj-path T.h5 [its options]``.
+registered: ``python -m tandem3d_ms.env.replay_trajectory --traj-path T.h5 [its options]``.
 
 ManiSkill's own ``python -m mani_skill.trajectory.replay_trajectory`` looks the recorded env id up in
 gymnasium's registry before anything imports this package (gymnasium 1.x loads no env plugins), so it
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 
-import tandem3d_ms  # noqa: F401  (registers the env)
 from mani_skill.trajectory.replay_trajectory import main, parse_args
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from tandem3d_ms.recognition import DEFAULT_THRESHOLD, MAX_POINTS, RecognitionWrapper
+from tandem3d_ms.learner.recognition import DEFAULT_THRESHOLD, MAX_POINTS, RecognitionWrapper
 
 
 def even_surface_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np.ndarray:

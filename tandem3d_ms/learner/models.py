@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tandem3d_ms.explorers import contour_counts
+from tandem3d_ms.env.readings import contour_counts
 
 NUM_OBJECTS = 10
 

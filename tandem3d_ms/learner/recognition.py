@@ -12,7 +12,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from tandem3d_ms.models import Discriminator, explorer_counters, explorer_points
+from tandem3d_ms.learner.models import Discriminator, explorer_counters, explorer_points
+from tandem3d_ms.tasks import ACTION_NAMES, check_action
 
 DEFAULT_THRESHOLD = 0.98
 MAX_POINTS = 128  # the networks read the most recent readings, up to this many
@@ -121,8 +122,6 @@ class AllInOneWrapper(gym.Wrapper):
     Wraps a ``CPUGymWrapper``-wrapped TactileRecognize-v0."""
 
     def __init__(self, env: gym.Env):
-        from tandem3d_ms.tasks import ACTION_NAMES
-
         super().__init__(env)
         self.num_moves = len(ACTION_NAMES)
         self.action_names = (*ACTION_NAMES, *(f"guess {name}" for name in env.unwrapped.object_names))
@@ -136,8 +135,6 @@ class AllInOneWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        from tandem3d_ms.tasks import check_action
-
         action = check_action(action, self.action_names)
         if action < self.num_moves:
             obs, _, terminated, truncated, info = self.env.step(action)
@@ -153,40 +150,3 @@ class AllInOneWrapper(gym.Wrapper):
                 info[flag] = False  # a guess moves nothing
         info["success"] = info["prediction"] == int(info["object_id"])
         return obs, float(info["success"]), True, False, info
-
-
-def recognition_env(env: gym.Env, recogniser: str = "network", discriminator: Discriminator | None = None,
-                    threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS) -> gym.Env:
-    """A ``CPUGymWrapper``-wrapped TactileRecognize-v0 as a recognition episode.  `recogniser`: "network"
-    (`RecognitionWrapper` with `discriminator`, a fresh one when None), "icp" (``icp.ICPRecognitionWrapper``)
-    or "none" (`AllInOneWrapper`: the explorer guesses)."""
-    if recogniser == "network":
-        return RecognitionWrapper(env, discriminator if discriminator is not None else Discriminator(), threshold,
-                                  max_points)
-    if recogniser == "icp":
-        from tandem3d_ms.icp import ICPRecognitionWrapper
-
-        return ICPRecognitionWrapper(env, threshold, max_points)
-    if recogniser == "none":
-        return AllInOneWrapper(env)
-    raise ValueError(f"recogniser={recogniser!r}; expected 'network', 'icp' or 'none'")
-
-
-def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, max_points: int = MAX_POINTS,
-                          recogniser: str = "network", seeded: bool = False, num_objects: int | None = None,
-                          backend: str = "process", address: str | None = None,
-                          **env_kwargs) -> gym.vector.VectorEnv:
-    """Worker processes (``backend="ray"``: Ray actors) of recognition episodes (`recognition_env`); with the "network" recogniser each worker
-    holds a discriminator (of `num_objects` objects, default 10), loaded afterwards with
-    ``envs.call("set_discriminator_state", state_dict)``.  With `seeded`, every episode has a seed of its own
-    (``vector.EpisodeSeeds``): reset with seeds base + i, and autoresets go on from there."""
-    from tandem3d_ms.vector import EpisodeSeeds, make_vec_env
-
-    if recogniser not in ("network", "icp", "none"):  # refused here, not in every worker
-        raise ValueError(f"recogniser={recogniser!r}; expected 'network', 'icp' or 'none'")
-    def wrap(env):
-        discriminator = Discriminator(num_objects) if num_objects and recogniser == "network" else None
-        env = recognition_env(env, recogniser, discriminator, threshold, max_points)
-        return EpisodeSeeds(env, num_envs) if seeded else env
-
-    return make_vec_env(num_envs, wrap=wrap, backend=backend, address=address, **env_kwargs)

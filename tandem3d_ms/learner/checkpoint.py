@@ -1,9 +1,14 @@
-"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)``, checked before use."""
+"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)``, checked before use, and
+turned back into networks."""
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
+
+from tandem3d_ms.env.objects import atomic_path
+from tandem3d_ms.learner.models import NUM_OBJECTS, Discriminator, Explorer
 
 FORMAT = "tandem3d-ms"
 VERSION = 1
@@ -15,8 +20,6 @@ class CheckpointError(ValueError):
 
 def save_checkpoint(path: str | Path, payload: dict) -> Path:
     """Write `payload` (tensors, dicts, lists, numbers, strings) so that a crash never leaves a torn file."""
-    from tandem3d_ms.objects import atomic_path
-
     path = Path(path)
     with atomic_path(path) as tmp:
         torch.save({"format": FORMAT, "version": VERSION, **payload}, tmp)
@@ -73,8 +76,6 @@ def export_weights(source: str | Path, target: str | Path, discriminator_only: b
     keeps the source's (a checkpoint without the key: it does not).  `recovery_new_point` records that the
     recovery counts from the newest new point instead of the newest reading (likewise).  `record` adds keys
     of ``WEIGHT_KEYS`` (a training recipe's ``recipe`` and ``phases``)."""
-    from tandem3d_ms.methods import check_recovery_after
-
     recovery_after = check_recovery_after(recovery_after)
     data = load_checkpoint(source, require=("discriminator",) if discriminator_only else ("explorer",))
     if greedy is not None:
@@ -93,3 +94,37 @@ def export_weights(source: str | Path, target: str | Path, discriminator_only: b
     data.update(record)
     keys = [k for k in WEIGHT_KEYS if not (discriminator_only and k == "explorer")]
     return save_checkpoint(target, {k: data[k] for k in keys if k in data})
+
+
+def check_recovery_after(recovery_after) -> int | None:
+    """`recovery_after` as an int >= 0 (or None), refused with a clear error otherwise."""
+    if recovery_after is None:
+        return None
+    if isinstance(recovery_after, bool) or not isinstance(recovery_after, (int, np.integer)) or recovery_after < 0:
+        raise ValueError(f"recovery_after={recovery_after!r}; expected a number of steps >= 0 (0: no recovery)")
+    return int(recovery_after)
+
+
+def load_agent(checkpoint: str | Path, all_in_one: bool = False) -> tuple[Explorer, Discriminator | None, dict]:
+    """A checkpoint's explorer and discriminator (an all-in-one checkpoint has no discriminator: None)."""
+    data = load_checkpoint(checkpoint, require=("explorer",) if all_in_one else ("explorer", "discriminator"))
+    num_actions = int(data.get("num_actions", 12))
+    if all_in_one and num_actions <= 12:
+        raise CheckpointError(f"{checkpoint}: an explorer with {num_actions} actions; expected an all-in-one "
+                              "checkpoint (12 moves plus one guess per object)")
+    if not all_in_one and num_actions != 12:
+        raise CheckpointError(f"{checkpoint} holds an all-in-one explorer ({num_actions} actions: 12 moves plus one "
+                              "guess per object); expected a TANDEM3D checkpoint (12 moves and a discriminator); "
+                              "evaluate it with `tandem3d table --methods all-in-one`")
+    explorer = Explorer(num_actions=num_actions, recency=bool(data.get("explorer_recency", False)),
+                        counters=bool(data.get("explorer_counters", False)))
+    load_state(explorer, data["explorer"], "explorer", checkpoint)
+    discriminator = None if all_in_one else discriminator_of(data, checkpoint)
+    return explorer.eval(), discriminator, data
+
+
+def discriminator_of(data: dict, checkpoint: str | Path) -> Discriminator:
+    """The discriminator in a loaded checkpoint's dict (`checkpoint` names the file in errors)."""
+    discriminator = Discriminator(num_objects=len(data.get("object_ids") or ()) or NUM_OBJECTS)
+    load_state(discriminator, data["discriminator"], "discriminator", checkpoint)
+    return discriminator.eval()
