@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+CHUNK = 4096  # finger points per trimesh query
 
 def resident_mb() -> float:
     with open("/proc/self/statm") as f:
@@ -76,14 +77,17 @@ def touch_seeking(steps: int, episode: int, collision: str = "mesh") -> dict:
             reading_errors.append(np.abs(query.signed_distance(base.object_frame(np.array(readings)))))
         local = base.object_frame(np.concatenate(rests))
         depth = np.full(len(local), -np.inf)  # the depth of points outside is not needed: -inf
-        inside = base.object_assets[base.object_id].surface.contains(local)
-        if inside.any():
-            depth[inside] = query.signed_distance(local[inside])
+        surface = base.object_assets[base.object_id].surface
+        for first in range(0, len(local), CHUNK):  # trimesh's queries over 10^5 points at once take > 20 GB
+            part = slice(first, first + CHUNK)
+            inside = surface.contains(local[part])
+            if inside.any():
+                depth[part][inside] = query.signed_distance(local[part][inside])
         depths.append(depth.reshape(episode, -1).max(1))
         worst = 1e3 * max((float(e.max()) for e in reading_errors), default=0.0)
         print(f"touch-seeking: episode {index + 1}/{steps // episode} ({base.object_name}), {len(readings)} readings, "
-              f"worst reading so far {worst:.2f} mm off, {time.perf_counter() - start:.0f} s", file=sys.stderr,
-              flush=True)
+              f"worst reading so far {worst:.2f} mm off, {resident_mb():.0f} MB, {time.perf_counter() - start:.0f} s",
+              file=sys.stderr, flush=True)
     env.close()
     errors, depth = np.concatenate(reading_errors), np.concatenate(depths)
     return dict(part="touch-seeking", collision=collision, steps=steps // episode * episode, readings=len(errors),
