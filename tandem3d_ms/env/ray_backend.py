@@ -86,13 +86,18 @@ def _in_order(ray, refs: list) -> list:
         raise
 
 
-def ray_episodes(play: Callable, spec, seeds: list[int], num_workers: int,
-                 address: str | None = None) -> Iterator[dict]:
-    """``play(spec, seed)`` of each seed, each as it finishes (in any order), as Ray tasks of one CPU each."""
+def _submit(play: Callable, spec, seeds: list[int], num_workers: int, address: str | None) -> tuple:
+    """(ray, a task ref per seed) of ``play(spec, seed)``, as Ray tasks of one CPU each."""
     ray = init_ray(num_workers, address)
     digest, blob_ref = _shared_checkpoint(ray, spec)
     task = ray.remote(num_cpus=1, max_retries=0)(_play)
-    pending = [task.remote(play, spec, s, digest, blob_ref) for s in seeds]
+    return ray, [task.remote(play, spec, s, digest, blob_ref) for s in seeds]
+
+
+def ray_episodes(play: Callable, spec, seeds: list[int], num_workers: int,
+                 address: str | None = None) -> Iterator[dict]:
+    """``play(spec, seed)`` of each seed, each as it finishes (in any order), as Ray tasks of one CPU each."""
+    ray, pending = _submit(play, spec, seeds, num_workers, address)
     try:
         while pending:
             finished, pending = ray.wait(pending, num_returns=1)
@@ -105,10 +110,7 @@ def ray_episodes(play: Callable, spec, seeds: list[int], num_workers: int,
 def ray_trajectories(play: Callable, spec, seeds: list[int], num_workers: int,
                      address: str | None = None) -> list[dict]:
     """``play(spec, seed)`` of each seed as Ray tasks of one CPU each, in seed order."""
-    ray = init_ray(num_workers, address)
-    digest, blob_ref = _shared_checkpoint(ray, spec)
-    task = ray.remote(num_cpus=1, max_retries=0)(_play)
-    return _in_order(ray, [task.remote(play, spec, s, digest, blob_ref) for s in seeds])
+    return _in_order(*_submit(play, spec, seeds, num_workers, address))
 
 
 def ray_map(fn: Callable, jobs: list, num_workers: int, address: str | None = None) -> list:
