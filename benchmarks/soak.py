@@ -27,6 +27,7 @@ import numpy as np
 
 CHUNK = 4096  # finger points per trimesh query
 
+
 def resident_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20

@@ -27,7 +27,8 @@ if __name__ == "__main__":
     parser.add_argument("--num-envs", type=int, default=2)
     parser.add_argument("--num-steps", type=int, default=256)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--bf16", action="store_true", help="the update and discriminator steps under bfloat16 autocast")
+    parser.add_argument("--bf16", action="store_true",
+                        help="the update and discriminator steps under bfloat16 autocast")
     cli = parser.parse_args()
     low = preset("low")
     off = dict(demonstrations=dataclasses.replace(low.demonstrations, episodes=0),

@@ -100,7 +100,8 @@ def test_imports_run_one_way_at_module_level_without_cycles():
 def test_the_layers_check_finds_an_upward_and_a_hidden_import(tmp_path):
     """The check above can fail: a learner module importing an experiment, and doing it inside a function."""
     path = tmp_path / "probe.py"
-    path.write_text("from tandem3d_ms.env import objects\n\ndef f():\n    from tandem3d_ms.experiments import methods\n")
+    path.write_text("from tandem3d_ms.env import objects\n\n"
+                    "def f():\n    from tandem3d_ms.experiments import methods\n")
     known = {"tandem3d_ms.env.objects", "tandem3d_ms.experiments.methods", "tandem3d_ms.env",
              "tandem3d_ms.experiments"}
     found = imports(path, known)

@@ -34,7 +34,8 @@ def test_a_non_editable_install_finds_the_shipped_checkpoints(tmp_path):
                     if p.is_file() and "__pycache__" not in p.parts)
     missing = [name for name in wanted if not (installed / name).is_file()]
     assert not missing, missing
-    probe = ("import sys; sys.path.insert(0, sys.argv[1]); from tandem3d_ms.experiments import methods; from tandem3d_ms.env import objects; "
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); "
+             "from tandem3d_ms.experiments import methods; from tandem3d_ms.env import objects; "
              "from tandem3d_ms.agents import disco_finger as f; "
              "paths = [methods.checkpoint_path(m, n) for m in methods.METHODS for n in ('low', 'high')]; "
              "paths += [objects.PACKAGED_OBJECT_DIR / i / 'collision.obj' for i in objects.YCB10]; "

@@ -276,7 +276,8 @@ def test_every_shipped_learned_checkpoint_has_a_recipe():
 def test_the_shipped_tandem3d_checkpoints_are_their_recipes_exports(noise):
     """tandem3d_<noise>.pt is `tandem3d train --recipe <noise>`'s export: its metadata names the recipe, every
     phase ran (PPO for at least 200,000 env steps), and each setting it was trained with is the preset's
-    today (a phase or setting added since, absent from its record, apart: it ran as its default), so the README's command rebuilds it."""
+    today (a phase or setting added since, absent from its record, apart: it ran as its default), so the
+    README's command rebuilds it."""
     from tandem3d_ms.experiments.methods import checkpoint_path
 
     shipped = torch.load(checkpoint_path("tandem3d", noise), weights_only=True, map_location="cpu")

@@ -67,8 +67,8 @@ def _record(job: tuple) -> list[dict]:
 def record_demonstrations(episodes: int, steps: int = 100, num_workers: int = 2, explorer: str = "edge-follower",
                           explorer_kwargs: dict | None = None, seed: int = 0, initial_contact: bool = False,
                           backend: str = "process", address: str | None = None, **env_kwargs) -> list[dict]:
-    """`episodes` episodes of `steps` moves of a scripted explorer (a name of ``tandem3d_ms.baselines.explorers.EXPLORERS``,
-    built with `explorer_kwargs`), over `num_workers` processes (``backend="ray"``: Ray tasks, at `address`).
+    """`episodes` episodes of `steps` moves of a scripted explorer (a name of
+    ``tandem3d_ms.baselines.explorers.EXPLORERS``, built with `explorer_kwargs`), over `num_workers` processes (``backend="ray"``: Ray tasks, at `address`).
     Episode k has seed `seed` + k (the env's reset and the explorer's randomness), whatever the number of
     workers.  With `initial_contact` the finger first goes down at the centre to its first reading
     (``explorers.InitialContact``).

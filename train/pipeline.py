@@ -78,7 +78,8 @@ def check_run_folder(out: Path, recipe: Recipe, resume: bool, overwrite: bool) -
             key = changed[0]
             raise RunFolderError(f"--resume: the run in {out} was started with {key}={saved.get(key)!r}, not "
                                  f"{now.get(key)!r}; expected the same recipe (only {sorted(RESUMABLE)} and the "
-                                 f"settings of the phases after the last begun one may change; begun: {sorted(begun) or 'none'})")
+                                 "settings of the phases after the last begun one may change; begun: "
+                                 f"{sorted(begun) or 'none'})")
 
 
 def begun_phases(out: Path) -> set:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-
 from tandem3d_ms.env.objects import atomic_write_bytes
 from tandem3d_ms.experiments.methods import evaluate_method
 

@@ -30,12 +30,13 @@ def make_recognition_envs(num_envs: int, threshold: float = DEFAULT_THRESHOLD, m
                           recogniser: str = "network", seeded: bool = False, num_objects: int | None = None,
                           backend: str = "process", address: str | None = None,
                           **env_kwargs) -> gym.vector.VectorEnv:
-    """Worker processes (``backend="ray"``: Ray actors) of recognition episodes (`recognition_env`); with the "network" recogniser each worker
-    holds a discriminator (of `num_objects` objects, default 10), loaded afterwards with
+    """Worker processes (``backend="ray"``: Ray actors) of recognition episodes (`recognition_env`); with the
+    "network" recogniser each worker holds a discriminator (of `num_objects` objects, default 10), loaded afterwards with
     ``envs.call("set_discriminator_state", state_dict)``.  With `seeded`, every episode has a seed of its own
     (``vector.EpisodeSeeds``): reset with seeds base + i, and autoresets go on from there."""
     if recogniser not in ("network", "icp", "none"):  # refused here, not in every worker
         raise ValueError(f"recogniser={recogniser!r}; expected 'network', 'icp' or 'none'")
+
     def wrap(env):
         discriminator = Discriminator(num_objects) if num_objects and recogniser == "network" else None
         env = recognition_env(env, recogniser, discriminator, threshold, max_points)
