@@ -1,8 +1,8 @@
 """Co-training throughput with touches on: PPO from the shipped low-noise checkpoint (so the explorer
 touches), a few iterations in a scratch folder, and where the time goes.
 
-Prints each iteration's env steps/s and the shares of env steps (pipes included), explorer inference, the
-PPO update and the discriminator updates (validation is off here), and the loop's rate: env steps over wall time
+Prints each iteration's env steps/s and the shares (and seconds an iteration) of env steps (pipes included),
+explorer inference, the PPO update and the discriminator updates (validation is off here), and the loop's rate: env steps over wall time
 from the second iteration on (the first includes the workers' start-up).
 usage: python benchmarks/train_throughput.py [--iterations 6] [--num-envs 2] [--device cpu] [--bf16]
 (objects: $TANDEM3D_OBJECT_DIR, else the packaged meshes)
@@ -55,4 +55,4 @@ if __name__ == "__main__":
           f"{rate:.0f} env steps/s with touches on{', bf16 learner' if cli.bf16 else ''} "
           f"(iterations 2-{cli.iterations}: {min(rates, default=0):.0f}-{max(rates, default=0):.0f})")
     for key in PARTS:
-        print(f"  {key:<14} {totals[key] / whole:6.1%}")
+        print(f"  {key:<14} {totals[key] / whole:6.1%}  {totals[key] / max(1, len(rows)):6.2f} s an iteration")

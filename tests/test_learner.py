@@ -9,7 +9,7 @@ import torch
 
 from conftest import make_env, requires_objects
 from tandem3d_ms.learner.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from tandem3d_ms.learner.models import Discriminator, Explorer, explorer_points, farthest_point_sample
+from tandem3d_ms.learner.models import GROUP_SIZE, Discriminator, Explorer, explorer_points, farthest_point_sample
 from tandem3d_ms.learner.recognition import RecognitionWrapper
 from tandem3d_ms.train.ppo import gae, ppo_loss
 
@@ -48,6 +48,29 @@ def test_pointnet_is_permutation_and_padding_invariant():
     assert logits.shape == (3, 12) and value.shape == (3,)
     logits2, value2 = explorer(ex_points[:, [0, *range(24, 0, -1)]], ex_mask[:, [0, *range(24, 0, -1)]])
     np.testing.assert_allclose(logits2.detach(), logits.detach(), atol=1e-5)
+
+
+def test_a_large_batch_encodes_each_cloud_as_it_would_alone():
+    """A batch of GROUP_SIZE or more clouds is encoded in groups of like size; every cloud's output, and the
+    gradient it sends back, is the one it gets encoded by itself, in the batch's order."""
+    torch.manual_seed(0)
+    discriminator = Discriminator().eval()
+    g = torch.Generator().manual_seed(1)
+    batch, width = 5 * GROUP_SIZE + 3, 40
+    points = torch.cat([torch.rand(batch, width, 3, generator=g) * 0.2, torch.randn(batch, width, 3, generator=g)], -1)
+    counts = torch.randint(0, width + 1, (batch,), generator=g)
+    mask = torch.arange(width)[None] < counts[:, None]
+    mask[7, [3, 9]] = False  # a cloud with holes in its mask
+    points.requires_grad_(True)
+    out = discriminator(points, mask)
+    out.square().sum().backward()
+    for i in (0, 7, int(counts.argmax()), int(counts.argmin()), batch - 1):
+        single = points[i:i + 1].detach().clone().requires_grad_(True)
+        alone = discriminator(single, mask[i:i + 1])
+        alone.square().sum().backward()
+        np.testing.assert_allclose(out[i].detach(), alone[0].detach(), atol=1e-5)
+        np.testing.assert_allclose(points.grad[i], single.grad[0], atol=1e-5)
+    assert (out[0] - out[1]).abs().max() > 1e-4  # different clouds, different outputs
 
 
 def test_farthest_point_sampling_takes_the_ratio_of_valid_points():

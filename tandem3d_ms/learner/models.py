@@ -18,6 +18,7 @@ from torch import nn
 from tandem3d_ms.env.readings import contour_counts
 
 NUM_OBJECTS = 10
+GROUP_SIZE = 16  # clouds a PointNet++ batch encodes together, grouped by size (``PointNet2.forward``)
 
 
 def farthest_point_sample(xyz: torch.Tensor, mask: torch.Tensor, ratio: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -81,6 +82,13 @@ def trim(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.
     return points[:, :width], mask[:, :width]
 
 
+def _used_columns(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Drop the columns after the last one any cloud of the batch uses (clouds need not be packed)."""
+    used = mask.any(0).nonzero()
+    width = int(used.max()) + 1 if len(used) else 1
+    return points[:, :width], mask[:, :width]
+
+
 def mlp(sizes: list[int], last_activation: bool = True) -> nn.Sequential:
     layers = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -122,6 +130,19 @@ class PointNet2(nn.Module):
         self.out_features = out_features
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        if len(points) < 2 * GROUP_SIZE:
+            return self.encode(*_used_columns(points, mask))
+        # A training batch's clouds run from none to the cap, and every layer's cost follows the longest
+        # cloud of its batch; clouds of like size are encoded together, each group trimmed to its own
+        # longest (padding changes no output, so neither does the grouping).
+        order = mask.sum(1).argsort(stable=True)
+        groups = order.split(GROUP_SIZE)
+        if len(groups) > 1 and len(groups[-1]) < GROUP_SIZE // 2:  # no small group at the end
+            groups = (*groups[:-2], torch.cat(groups[-2:]))
+        encoded = torch.cat([self.encode(*_used_columns(points[g], mask[g])) for g in groups])
+        return encoded[order.argsort()]
+
+    def encode(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         xyz, features = points[..., :3] * self.scale, points[..., 3:]
         xyz, features, mask = self.sa1(xyz, features, mask)
         xyz, features, mask = self.sa2(xyz, features, mask)
