@@ -318,7 +318,8 @@ def test_the_dagger_buffer_keeps_every_state_in_order_across_growth_and_a_save()
 
 def test_a_softened_start_policy_keeps_its_greedy_moves_and_samples_more_widely():
     from tandem3d_ms.learner.models import Explorer
-    from tandem3d_ms.train.ppo import policy, soften
+    from tandem3d_ms.train.ppo import soften
+    from tandem3d_ms.train.rollout import policy
 
     torch.manual_seed(0)
     explorer = Explorer(num_actions=12, recency=True)
@@ -337,7 +338,8 @@ def test_bf16_runs_the_learners_networks_in_bfloat16_and_hands_back_float32():
     """``--ppo.bf16``: inside `learner_precision` the encoder's layers compute in bfloat16 (the logits move by
     about 1e-2), yet the policy's logits and values come back float32, and without it nothing changes."""
     from tandem3d_ms.learner.models import Explorer
-    from tandem3d_ms.train.ppo import learner_precision, policy
+    from tandem3d_ms.train.ppo import learner_precision
+    from tandem3d_ms.train.rollout import policy
 
     torch.manual_seed(0)
     explorer = Explorer(recency=True, counters=True)
@@ -356,7 +358,7 @@ def test_bf16_runs_the_learners_networks_in_bfloat16_and_hands_back_float32():
 
 def test_the_critic_can_be_kept_from_moving_the_policy():
     from tandem3d_ms.learner.models import Explorer
-    from tandem3d_ms.train.ppo import policy
+    from tandem3d_ms.train.rollout import policy
 
     explorer = Explorer(recency=True, counters=True)
     points = torch.randn(4, 9, explorer.channels)
@@ -522,3 +524,40 @@ def test_noise_fine_tune_keeps_the_most_robust_share_within_the_tolerance(monkey
     recipe.noise_fine_tune.interpolation = (0.5, 1.0)
     with pytest.raises(ValueError, match="include 0"):
         check(recipe)
+
+
+@requires_objects
+def test_a_rollout_played_in_a_worker_is_what_the_main_process_would_compute_and_repeats_from_its_seed():
+    """``rollout.RolloutWorker``: each step's log-probability and value are the policy's on the points it
+    returns, a cut episode's reward holds the bootstrapped value of its last observation, the finished
+    episodes and the seeds begun follow the episode starts, every labelled cloud is the object's, and the
+    same iteration from the same episode seed plays the same moves (another iteration, other moves)."""
+    from conftest import make_env
+    from tandem3d_ms.env.vector import EpisodeSeeds
+    from tandem3d_ms.experiments.recognisers import recognition_env
+    from tandem3d_ms.learner.models import Explorer
+    from tandem3d_ms.train.rollout import RolloutWorker, policy
+
+    torch.manual_seed(0)
+    explorer = Explorer(recency=True, counters=True)
+    config = dict(num_actions=12, recency=True, counters=True)
+    worker = RolloutWorker(EpisodeSeeds(recognition_env(make_env(max_episode_steps=12)), 1))
+
+    def play(iteration):
+        worker.reset(seed=TRAIN_SEEDS[0] + 5)
+        worker.set_explorer(config, explorer.state_dict())
+        return worker.rollout(num_steps=40, iteration=iteration, max_points=16, gamma=0.9, mask_rotations=False)
+
+    out = play(1)
+    with torch.no_grad():
+        logits, values = policy(explorer, out["points"], out["mask"], True, False)
+    logp = torch.log_softmax(logits, -1).gather(1, out["actions"][:, None])[:, 0]
+    assert torch.allclose(logp, out["logprobs"], atol=1e-5) and torch.allclose(values, out["values"], atol=1e-5)
+    starts = out["dones"][1:].nonzero()[:, 0]  # steps whose move ended an episode
+    assert len(out["episodes"]) == len(out["started"]) == len(starts) >= 3  # 40 moves, episodes cut at 12
+    assert out["started"] == [TRAIN_SEEDS[0] + 5 + k for k in range(1, len(starts) + 1)]
+    cut = [int(s) for s, e in zip(starts, out["episodes"]) if e["length"] == 12 and not e["success"]]
+    assert cut and all(out["rewards"][s] != 0 for s in cut)  # gamma x the critic's value of the last observation
+    assert all(label in range(10) for *_, label in out["clouds"])
+    again, other = play(1), play(2)
+    assert torch.equal(again["actions"], out["actions"]) and not torch.equal(other["actions"], out["actions"])

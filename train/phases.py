@@ -27,6 +27,7 @@ from tandem3d_ms.learner.synthetic import TouchSampler
 from tandem3d_ms.train.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch)
 from tandem3d_ms.train.recipes import to_dict
+from tandem3d_ms.train.rollout import RolloutWorker
 from tandem3d_ms.train.state import PhaseClock, TrainState, discriminator_step
 from tandem3d_ms.train.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
                                       save_trajectories, stopping_summary)
@@ -296,16 +297,17 @@ def episode_stats(episodes: list[dict]) -> dict:
     return dict(success_rate=mean("success"), episode_length=mean("length"), episode_points=mean("points"))
 
 
-def recognition_envs(state: TrainState, max_episode_steps: int):
-    """The phase's worker envs.  Built with the torch generator set aside: the vector env builds one env (and its
-    discriminator) in this process too, and a resumed run must draw the same numbers as one never stopped."""
+def recognition_envs(state: TrainState, max_episode_steps: int, rollout_workers: bool = False):
+    """The phase's worker envs (with `rollout_workers`, each able to play PPO's rollouts itself:
+    ``rollout.RolloutWorker``).  Built with the torch generator set aside: the vector env builds one env (and
+    its discriminator) in this process too, and a resumed run must draw the same numbers as one never stopped."""
     recipe = state.recipe
     with torch.random.fork_rng(devices=[]):
         return make_recognition_envs(recipe.num_envs, recipe.threshold, recipe.max_points,
                                      recogniser="none" if recipe.all_in_one else "network", seeded=True,
                                      num_objects=state.discriminator.num_objects, backend=state.backend,
                                      address=state.address, max_episode_steps=max_episode_steps,
-                                     **env_kwargs(state))
+                                     outer=RolloutWorker if rollout_workers else None, **env_kwargs(state))
 
 
 def send_discriminator(state: TrainState, envs) -> None:

@@ -1,9 +1,10 @@
 """PPO co-training of the explorer and discriminator on the paper's reward (CleanRL's ppo.py structure).
 
-Each iteration: ``num_envs`` worker processes run ``num_steps`` steps of the recognition episode (each
-worker's discriminator ends an episode when its confidence passes the threshold, reward 1); the explorer is
-updated by PPO on that rollout and the discriminator on the labelled clouds the explorer collected (paper,
-Method C), whose new weights then go to the workers.
+Each iteration: ``num_envs`` worker processes each play ``num_steps`` moves of the recognition episode with
+a copy of the explorer (``rollout.RolloutWorker``; each worker's discriminator ends an episode when its
+confidence passes the threshold, reward 1); the explorer is updated by PPO on that rollout and the
+discriminator on the labelled clouds the explorer collected (paper, Method C), and both networks' new
+weights then go to the workers.
 
 Starting from an imitation policy, three things keep PPO from undoing it before the critic knows anything:
 the first ``critic_warmup_iterations`` train the critic alone; the loss holds a KL(start policy || policy)
@@ -25,13 +26,10 @@ import torch
 
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.learner.models import trim
-from tandem3d_ms.train.phases import (DiscriminatorBatches, book_step, compute_threads, episode_stats,
-                                      explorer_inputs, export, recognition_envs, send_discriminator, set_lr,
-                                      validate)
+from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, episode_stats, export,
+                                      recognition_envs, send_discriminator, set_lr, validate)
+from tandem3d_ms.train.rollout import ROTATIONS, policy
 from tandem3d_ms.train.state import PhaseClock, TrainState
-
-ROTATIONS = slice(6, 12)  # moves 6-11 turn the finger (``tasks.ACTION_NAMES``)
-
 
 def gae(rewards, values, dones, next_value, next_done, gamma, lam):
     """Generalised advantage estimation over a rollout (T, E); returns (advantages, returns).
@@ -63,19 +61,6 @@ def ppo_loss(new_logprob, old_logprob, advantages, new_value, returns, entropy, 
         value = 0.5 * torch.max((new_value - returns) ** 2, (clipped - returns) ** 2).mean()
     entropy = entropy.mean()
     return policy - ent_coef * entropy + vf_coef * value, policy, value, entropy
-
-
-def policy(explorer, points, mask, detach_critic: bool, mask_rotations: bool):
-    """(logits, value) of the explorer; the critic's gradient stops at the encoder with `detach_critic`."""
-    feature = explorer.encoder(points[..., :explorer.point_channels], mask)
-    if explorer.counters:
-        feature = torch.cat([feature, points[:, 0, explorer.point_channels:]], dim=-1)
-    logits = explorer.actor(feature)
-    if mask_rotations:
-        logits = logits.clone()
-        logits[:, ROTATIONS] = -1e9
-    value = explorer.critic(feature.detach() if detach_critic else feature).squeeze(-1)
-    return logits.float(), value.float()  # float32 even under bf16 autocast: log-ratios need its precision
 
 
 def learner_precision(device: torch.device, bf16: bool):
@@ -118,18 +103,13 @@ def ppo(state: TrainState) -> None:
         export(state, state.out / "best.pt", iteration=0)
         print(f"PPO start, validation: success {best['success_rate']:.3f}, #actions {best['actions_mean']:.1f}")
 
-    envs = recognition_envs(state, cfg.max_episode_steps)
+    envs = recognition_envs(state, cfg.max_episode_steps, rollout_workers=True)
     send_discriminator(state, envs)
     ppo_seeds = training_seeds("ppo", recipe.seed, 1)
     first = state.seeds["ppo"][1] + 1 if "ppo" in state.seeds else ppo_seeds[0]  # after every seed played so far
-    obs, info = envs.reset(seed=[first + i for i in range(num_envs)])
+    _, info = envs.reset(seed=[first + i for i in range(num_envs)])
     state.played("ppo", info["episode_seed"])
-
-    points_buf = torch.zeros(cfg.num_steps, num_envs, recipe.max_points + 1, explorer.channels, device=device)
-    mask_buf = torch.zeros(cfg.num_steps, num_envs, recipe.max_points + 1, dtype=torch.bool, device=device)
-    actions = torch.zeros(cfg.num_steps, num_envs, dtype=torch.long, device=device)
-    logprobs, rewards, dones, values = (torch.zeros(cfg.num_steps, num_envs, device=device) for _ in range(4))
-    next_done = torch.zeros(num_envs, device=device)
+    config = dict(num_actions=explorer.actor[-1].out_features, recency=explorer.recency, counters=explorer.counters)
     try:
         for iteration in range(int(saved.get("iteration", 0)) + 1, iterations + 1):
             start = time.perf_counter()
@@ -138,43 +118,30 @@ def ppo(state: TrainState) -> None:
             set_lr(state.optimizer, max(lr, cfg.learning_rate * 0.05))
             kl_coef = cfg.kl_coef + (cfg.kl_coef_final - cfg.kl_coef) * progress
             warmup = iteration <= cfg.critic_warmup_iterations
-            episodes = []
             clock_parts = dict.fromkeys(("env", "inference", "update", "discriminator", "validation"), 0.0)
 
-            # -- rollout
-            for step in range(cfg.num_steps):
-                points, mask = explorer_inputs(state, obs)
-                points_buf[step], mask_buf[step], dones[step] = points, mask, next_done
-                t0 = time.perf_counter()
-                with torch.no_grad():
-                    logits, value = policy(explorer, points, mask, cfg.detach_critic, cfg.mask_rotations)
-                dist = torch.distributions.Categorical(logits=logits)
-                action = dist.sample()
-                actions[step], logprobs[step], values[step] = action, dist.log_prob(action), value
-                t1 = time.perf_counter()
-                obs, reward, terminated, truncated, info = envs.step(action.cpu().numpy())
-                clock_parts["inference"] += t1 - t0
-                clock_parts["env"] += time.perf_counter() - t1
-                reward = torch.as_tensor(np.asarray(reward, np.float32), device=device)  # the paper's: 1 at the end
-                cut = np.flatnonzero(np.asarray(truncated) & ~np.asarray(terminated))
-                if len(cut):  # a cut episode goes on: its return is bootstrapped from its last observation
-                    final = {k: np.stack([np.asarray(info["final_obs"][i][k]) for i in cut]) for k in obs}
-                    with torch.no_grad():
-                        final_value = policy(explorer, *explorer_inputs(state, final), cfg.detach_critic,
-                                             cfg.mask_rotations)[1]
-                    reward[torch.as_tensor(cut, device=device)] += cfg.gamma * final_value
-                rewards[step] = reward
-                done = np.logical_or(terminated, truncated)
-                next_done = torch.as_tensor(done, dtype=torch.float32, device=device)
-                book_step(state, obs, info, done, episodes, "ppo")
+            # -- rollout: every worker plays its num_steps moves with this explorer (``rollout.RolloutWorker``)
+            envs.call("set_explorer", config, {k: v.detach().cpu() for k, v in explorer.state_dict().items()})
+            parts = envs.call("rollout", cfg.num_steps, iteration, recipe.max_points, cfg.gamma, cfg.mask_rotations)
+            stacked = lambda key: torch.stack([part[key] for part in parts], 1).to(device)  # noqa: E731  (T, E, ...)
+            points_buf, mask_buf, actions, logprobs, values, rewards, dones = map(
+                stacked, ("points", "mask", "actions", "logprobs", "values", "rewards", "dones"))
+            next_value = torch.tensor([part["next_value"] for part in parts], device=device)
+            next_done = torch.tensor([part["next_done"] for part in parts], device=device)
+            episodes = [episode for part in parts for episode in part["episodes"]]
+            state.played("ppo", [seed for part in parts for seed in part["started"]])
+            clouds = sorted(((step, env, cloud, mask, label) for env, part in enumerate(parts)
+                             for step, cloud, mask, label in part["clouds"]), key=lambda c: c[:2])  # in move order
+            if clouds:
+                state.buffer.add([c[2] for c in clouds], [c[3] for c in clouds], [c[4] for c in clouds])
+            clock_parts["inference"] = float(np.mean([part["inference_s"] for part in parts]))
+            clock_parts["env"] = time.perf_counter() - start - clock_parts["inference"]
             clock.env_steps += batch_size
             state.global_step += batch_size
 
             # -- advantages (the workers wait from here to the next rollout: the main process takes every core)
             compute_threads(state, alone=True)
             t0 = time.perf_counter()
-            with torch.no_grad():
-                next_value = policy(explorer, *explorer_inputs(state, obs), cfg.detach_critic, cfg.mask_rotations)[1]
             advantages, returns = gae(rewards, values, dones, next_value, next_done, cfg.gamma, cfg.gae_lambda)
             flat = lambda x: x.reshape(batch_size, *x.shape[2:])  # noqa: E731
             b_points, b_mask, b_actions = flat(points_buf), flat(mask_buf), flat(actions)
