@@ -31,6 +31,7 @@ from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, epi
 from tandem3d_ms.train.rollout import ROTATIONS, policy
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
+
 def gae(rewards, values, dones, next_value, next_done, gamma, lam):
     """Generalised advantage estimation over a rollout (T, E); returns (advantages, returns).
     `dones[t]` marks that step t's observation began a new episode."""

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from tandem3d_ms.learner.models import Explorer, trim
+from tandem3d_ms.learner.models import Explorer
 from tandem3d_ms.learner.recognition import explorer_batch, readings_batch
 
 ROTATIONS = slice(6, 12)  # moves 6-11 turn the finger (``tasks.ACTION_NAMES``)
@@ -66,7 +66,8 @@ class RolloutWorker(gym.Wrapper):
         if explorer is None or self._obs is None:
             raise RuntimeError("rollout before set_explorer and reset")
         flags = dict(max_points=max_points, recency=explorer.recency, counters=explorer.counters)
-        generator = torch.Generator().manual_seed(int(np.random.SeedSequence([iteration, self._seed]).generate_state(1)[0]))
+        seed = int(np.random.SeedSequence([iteration, self._seed]).generate_state(1)[0])
+        generator = torch.Generator().manual_seed(seed)
         points = torch.zeros(num_steps, max_points + 1, explorer.channels)
         mask = torch.zeros(num_steps, max_points + 1, dtype=torch.bool)
         actions = torch.zeros(num_steps, dtype=torch.long)
@@ -78,18 +79,16 @@ class RolloutWorker(gym.Wrapper):
             dones[step] = self._done
             t0 = time.perf_counter()
             with torch.no_grad():
-                logits, value = policy(explorer, *trim(points[step:step + 1], mask[step:step + 1]), True,
-                                       mask_rotations)
+                logits, value = policy(explorer, points[step:step + 1], mask[step:step + 1], True, mask_rotations)
                 logp = torch.log_softmax(logits[0], -1)
                 action = torch.multinomial(logp.exp(), 1, generator=generator)[0]
             actions[step], logprobs[step], values[step] = action, logp[action], value[0]
             inference += time.perf_counter() - t0
             obs, reward, terminated, truncated, info = self.env.step(int(action))
             reward = float(reward)  # the paper's: 1 at the end
-            if truncated and not terminated:  # a cut episode goes on: its return is bootstrapped from its last observation
+            if truncated and not terminated:  # a cut episode goes on: bootstrapped from its last observation
                 with torch.no_grad():
-                    reward += gamma * float(policy(explorer, *trim(*self._inputs(obs, **flags)), True,
-                                                   mask_rotations)[1][0])
+                    reward += gamma * float(policy(explorer, *self._inputs(obs, **flags), True, mask_rotations)[1][0])
             rewards[step] = reward
             done = bool(terminated or truncated)
             count = int(obs["num_readings"])
@@ -105,7 +104,7 @@ class RolloutWorker(gym.Wrapper):
             self._done = float(done)
         self._obs = obs
         with torch.no_grad():
-            next_value = float(policy(explorer, *trim(*self._inputs(obs, **flags)), True, mask_rotations)[1][0])
+            next_value = float(policy(explorer, *self._inputs(obs, **flags), True, mask_rotations)[1][0])
         return dict(points=points, mask=mask, actions=actions, logprobs=logprobs, values=values, rewards=rewards,
                     dones=dones, next_value=next_value, next_done=self._done, episodes=episodes, started=started,
                     clouds=clouds, inference_s=inference)

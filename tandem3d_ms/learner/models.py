@@ -77,13 +77,7 @@ def masked_max(x: torch.Tensor, mask: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 def trim(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Drop the padding columns no cloud of the batch uses (clouds are packed at the front)."""
-    width = max(1, int(mask.sum(1).max()))
-    return points[:, :width], mask[:, :width]
-
-
-def _used_columns(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Drop the columns after the last one any cloud of the batch uses (clouds need not be packed)."""
+    """Drop the columns after the last one any cloud of the batch uses (at least one column is kept)."""
     used = mask.any(0).nonzero()
     width = int(used.max()) + 1 if len(used) else 1
     return points[:, :width], mask[:, :width]
@@ -131,7 +125,7 @@ class PointNet2(nn.Module):
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         if len(points) < 2 * GROUP_SIZE:
-            return self.encode(*_used_columns(points, mask))
+            return self.encode(*trim(points, mask))
         # A training batch's clouds run from none to the cap, and every layer's cost follows the longest
         # cloud of its batch; clouds of like size are encoded together, each group trimmed to its own
         # longest (padding changes no output, so neither does the grouping).
@@ -139,7 +133,7 @@ class PointNet2(nn.Module):
         groups = order.split(GROUP_SIZE)
         if len(groups) > 1 and len(groups[-1]) < GROUP_SIZE // 2:  # no small group at the end
             groups = (*groups[:-2], torch.cat(groups[-2:]))
-        encoded = torch.cat([self.encode(*_used_columns(points[g], mask[g])) for g in groups])
+        encoded = torch.cat([self.encode(*trim(points[g], mask[g])) for g in groups])
         return encoded[order.argsort()]
 
     def encode(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
