@@ -78,7 +78,7 @@ class RolloutWorker(gym.Wrapper):
             points[step], mask[step] = (x[0] for x in self._inputs(obs, **flags))
             dones[step] = self._done
             t0 = time.perf_counter()
-            with torch.no_grad():
+            with torch.inference_mode():
                 logits, value = policy(explorer, points[step:step + 1], mask[step:step + 1], True, mask_rotations)
                 logp = torch.log_softmax(logits[0], -1)
                 action = torch.multinomial(logp.exp(), 1, generator=generator)[0]
@@ -87,7 +87,7 @@ class RolloutWorker(gym.Wrapper):
             obs, reward, terminated, truncated, info = self.env.step(int(action))
             reward = float(reward)  # the paper's: 1 at the end
             if truncated and not terminated:  # a cut episode goes on: bootstrapped from its last observation
-                with torch.no_grad():
+                with torch.inference_mode():
                     reward += gamma * float(policy(explorer, *self._inputs(obs, **flags), True, mask_rotations)[1][0])
             rewards[step] = reward
             done = bool(terminated or truncated)
@@ -103,7 +103,7 @@ class RolloutWorker(gym.Wrapper):
                 started.append(self._seed)
             self._done = float(done)
         self._obs = obs
-        with torch.no_grad():
+        with torch.inference_mode():
             next_value = float(policy(explorer, *self._inputs(obs, **flags), True, mask_rotations)[1][0])
         return dict(points=points, mask=mask, actions=actions, logprobs=logprobs, values=values, rewards=rewards,
                     dones=dones, next_value=next_value, next_done=self._done, episodes=episodes, started=started,

@@ -27,30 +27,28 @@ def farthest_point_sample(xyz: torch.Tensor, mask: torch.Tensor, ratio: float) -
     The first sample is the point farthest from the cloud's centroid (not "index 0"), so the chosen set
     does not depend on the order of the points.
     """
-    count = mask.sum(1)
-    wanted = torch.where(count > 0, torch.ceil(count * ratio).long().clamp(min=1), torch.zeros_like(count))
-    m = max(int(wanted.max()), 1)
-    centroid = (xyz * mask[..., None]).sum(1) / count.clamp(min=1)[:, None]
-    far = torch.full_like(mask, False, dtype=torch.float32).masked_fill(~mask, -1.0)
-    distance = torch.where(mask, (xyz - centroid[:, None]).norm(dim=-1), far)
-    # The loop runs in numpy on the pairwise distances (the same float32 norms a per-step torch loop takes):
-    # its m small steps cost a few microseconds each there, against tens in torch.  Padded columns hold -1,
-    # so a padded row never becomes the farthest and its distance never rises.
     valid = mask.cpu().numpy()
+    count = valid.sum(1)
+    wanted = np.where(count > 0, np.maximum(np.ceil(count * ratio), 1), 0).astype(np.int64)
+    m = max(int(wanted.max()), 1)
+    # The distances come from torch (its float32 norms), the centroid's as row 0 of one pairwise table; the
+    # loop runs in numpy, whose m small steps cost a few microseconds each, against tens in torch.  Padded
+    # columns hold -1, so a padded row never becomes the farthest and its distance never rises.
     with torch.no_grad():
-        pairwise = (xyz[:, :, None] - xyz[:, None, :]).norm(dim=-1).cpu().numpy()
-    pairwise[~np.broadcast_to(valid[:, None, :], pairwise.shape)] = -1.0
-    rows = np.arange(xyz.shape[0])
-    index = np.zeros((xyz.shape[0], m), dtype=np.int64)
+        centroid = (xyz * mask[..., None]).sum(1) / mask.sum(1).clamp(min=1)[:, None]
+        points = torch.cat([centroid[:, None], xyz], 1)
+        distances = (points[:, :, None] - points[:, None, :]).norm(dim=-1).cpu().numpy()
+    pairwise = np.where(valid[:, None, :], distances[:, 1:, 1:], np.float32(-1.0))
+    rows = np.arange(len(valid))
+    index = np.zeros((len(valid), m), dtype=np.int64)
     nearest = np.where(valid, np.float32(np.inf), np.float32(-1.0))
-    current = distance.argmax(1).cpu().numpy()
+    current = np.where(valid, distances[:, 0, 1:], np.float32(-1.0)).argmax(1)
     for i in range(m):
         index[:, i] = current
         np.minimum(nearest, pairwise[rows, current], out=nearest)
         current = nearest.argmax(1)
-    index = torch.from_numpy(index).to(xyz.device)
-    sample_mask = torch.arange(m, device=xyz.device)[None] < wanted[:, None]
-    return index, sample_mask
+    sample_mask = np.arange(m)[None] < wanted[:, None]
+    return torch.from_numpy(index).to(xyz.device), torch.from_numpy(sample_mask).to(xyz.device)
 
 
 def ball_group(xyz: torch.Tensor, mask: torch.Tensor, centres: torch.Tensor, radius: float,
@@ -161,7 +159,7 @@ class Discriminator(nn.Module):
         logits = self.head(self.encoder(readings - offset, mask))
         return torch.where(mask.any(1, keepdim=True), logits, torch.zeros_like(logits))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict(self, readings: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(probabilities (B, K), prediction (B,), confidence (B,))."""
         probs = self(readings, mask).softmax(-1)
