@@ -2,8 +2,10 @@
 touches), a few iterations in a scratch folder, and where the time goes.
 
 Prints each iteration's env steps/s and the shares (and seconds an iteration) of env steps (pipes included),
-explorer inference, the PPO update and the discriminator updates (validation is off here), and the loop's rate: env steps over wall time
-from the second iteration on (the first includes the workers' start-up).
+explorer inference, the PPO update and the discriminator (validation is off here), and the loop's rate: env
+steps over wall time from the second iteration on (the first includes the workers' start-up).  The
+discriminator's steps run beside the rollout, so its share is what the loop waits for them after the
+rollout, and sending its weights; the rollout's seconds include the cores they take.
 usage: python benchmarks/train_throughput.py [--iterations 6] [--num-envs 2] [--device cpu] [--bf16]
 (objects: $TANDEM3D_OBJECT_DIR, else the packaged meshes)
 """

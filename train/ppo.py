@@ -4,7 +4,10 @@ Each iteration: ``num_envs`` worker processes each play ``num_steps`` moves of t
 a copy of the explorer (``rollout.RolloutWorker``; each worker's discriminator ends an episode when its
 confidence passes the threshold, reward 1); the explorer is updated by PPO on that rollout and the
 discriminator on the labelled clouds the explorer collected (paper, Method C), and both networks' new
-weights then go to the workers.
+weights then go to the workers.  The discriminator's steps run in a thread of the main process while the
+workers play the rollout (on the clouds collected up to the previous rollout), filling the cores a worker
+leaves idle once it is done and the other is not; its new weights reach the workers after the rollout, as
+before.
 
 Starting from an imitation policy, three things keep PPO from undoing it before the critic knows anything:
 the first ``critic_warmup_iterations`` train the critic alone; the loss holds a KL(start policy || policy)
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -111,6 +115,13 @@ def ppo(state: TrainState) -> None:
     _, info = envs.reset(seed=[first + i for i in range(num_envs)])
     state.played("ppo", info["episode_seed"])
     config = dict(num_actions=explorer.actor[-1].out_features, recency=explorer.recency, counters=explorer.counters)
+
+    def discriminator_steps() -> list:
+        with learner_precision(device, cfg.bf16):  # autocast is per thread
+            return [batches.step(lambda n: state.buffer.sample(state.generator, n))
+                    for _ in range(cfg.disc_updates if state.buffer.size else 0)]
+
+    beside = ThreadPoolExecutor(max_workers=1)
     try:
         for iteration in range(int(saved.get("iteration", 0)) + 1, iterations + 1):
             start = time.perf_counter()
@@ -121,9 +132,14 @@ def ppo(state: TrainState) -> None:
             warmup = iteration <= cfg.critic_warmup_iterations
             clock_parts = dict.fromkeys(("env", "inference", "update", "discriminator", "validation"), 0.0)
 
-            # -- rollout: every worker plays its num_steps moves with this explorer (``rollout.RolloutWorker``)
+            # -- rollout: every worker plays its num_steps moves with this explorer (``rollout.RolloutWorker``),
+            # while this process's thread takes the discriminator's steps on the clouds collected so far
             envs.call("set_explorer", config, {k: v.detach().cpu() for k, v in explorer.state_dict().items()})
+            disc_stats = beside.submit(discriminator_steps)
             parts = envs.call("rollout", cfg.num_steps, iteration, recipe.max_points, cfg.gamma, cfg.mask_rotations)
+            rollout_done = time.perf_counter()
+            stats = disc_stats.result()
+            clock_parts["discriminator"] = time.perf_counter() - rollout_done  # its wait after the rollout
             stacked = lambda key: torch.stack([part[key] for part in parts], 1).to(device)  # noqa: E731  (T, E, ...)
             points_buf, mask_buf, actions, logprobs, values, rewards, dones = map(
                 stacked, ("points", "mask", "actions", "logprobs", "values", "rewards", "dones"))
@@ -136,7 +152,7 @@ def ppo(state: TrainState) -> None:
             if clouds:
                 state.buffer.add([c[2] for c in clouds], [c[3] for c in clouds], [c[4] for c in clouds])
             clock_parts["inference"] = float(np.mean([part["inference_s"] for part in parts]))
-            clock_parts["env"] = time.perf_counter() - start - clock_parts["inference"]
+            clock_parts["env"] = rollout_done - start - clock_parts["inference"]
             clock.env_steps += batch_size
             state.global_step += batch_size
 
@@ -193,9 +209,6 @@ def ppo(state: TrainState) -> None:
                 if stop:
                     break
             t1 = time.perf_counter()
-            with learner_precision(device, cfg.bf16):
-                stats = [batches.step(lambda n: state.buffer.sample(state.generator, n))
-                         for _ in range(cfg.disc_updates if state.buffer.size else 0)]
             disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0)) if stats else (float("nan"),) * 2
             send_discriminator(state, envs)
             compute_threads(state, alone=False)
@@ -229,6 +242,7 @@ def ppo(state: TrainState) -> None:
             if iteration % cfg.checkpoint_every == 0 or iteration == iterations:
                 clock.save(iteration=iteration, best=best)
     finally:
+        beside.shutdown()
         envs.close()
     state.extra["best"] = best
     clock.finish()
