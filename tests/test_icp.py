@@ -68,7 +68,7 @@ def test_the_search_matches_exactly_the_objects_whose_least_error_is_below_the_t
     """``ICPSearch`` runs an object's yaws only until one is below the threshold; as the threshold falls
     (later steps, same cloud) it goes on.  Its matches must be those of the full minimum at every step."""
     meshes = [asset.surface for asset in resolve_objects(YCB10[:4])]
-    icp = ICPDiscriminator(meshes, yaws=8, max_iterations=10)
+    icp = ICPDiscriminator(meshes, yaws=24, max_iterations=10)
     points, _ = trimesh.sample.sample_surface(meshes[1], 8, seed=3)
     points = points + [0.01, 0.02, 0.0]
     errors = np.array([min(icp.register(points, k, yaw) for yaw in icp.yaws) for k in range(4)])
@@ -77,8 +77,25 @@ def test_the_search_matches_exactly_the_objects_whose_least_error_is_below_the_t
     thresholds = sorted(set(np.round(np.concatenate([errors * 1.001, errors * 0.999, [5e-3, 0.0]]), 9)),
                         reverse=True)
     assert search.matches(thresholds[0]).all()
-    assert (search.next_yaw < 8).any(), "every yaw ran although the first threshold matches every object"
+    assert (search.next_yaw < 24).any(), "every yaw ran although the first threshold matches every object"
     for threshold in thresholds:
         assert np.array_equal(search.matches(threshold), errors < threshold), (threshold, errors)
     search.run_all()
     assert np.allclose(search.best, errors)
+
+
+@requires_objects
+def test_the_yaws_run_side_by_side_give_trimeshs_errors_to_the_last_bit():
+    """``register_yaws`` is trimesh's ICP for many yaws at once; the table's cells (and their journals) were
+    run with one or the other, so the two must agree exactly, on clouds of every size and on every object."""
+    meshes = [asset.surface for asset in resolve_objects(YCB10)]
+    icp = ICPDiscriminator(meshes, yaws=12)
+    rng = np.random.default_rng(0)
+    for trial in range(12):
+        source, target, count = rng.integers(10), int(rng.integers(10)), int(rng.integers(1, 80))
+        points, _ = trimesh.sample.sample_surface(meshes[source], count, seed=trial)
+        points = points + [rng.normal(0, 0.01), rng.normal(0, 0.01), rng.normal(0, 0.002)]
+        reference = np.array([icp.register(points, target, yaw) for yaw in icp.yaws])
+        side_by_side = icp.register_yaws(points, target, icp.yaws)
+        assert np.array_equal(side_by_side, reference), (trial, count, side_by_side - reference)
+        assert icp.register_yaws(points, target, icp.yaws[5:6])[0] == reference[5]

@@ -7,7 +7,8 @@ z = 0 up to the table's +-2 cm, so only its yaw and x-y position are unknown (al
 as well would throw away the height of a ring of readings, which tells the objects apart); an object's
 error is the smallest root-mean-square distance (metres) after ICP over the yaws (ICP runs
 until its mean squared error improves by less than `tolerance`, in square metres, or for
-`max_iterations`).  Objects whose error is below a threshold
+`max_iterations`; `register_yaws` runs trimesh's algorithm for many yaws at once, step for step, with the
+object's k-d tree built once).  Objects whose error is below a threshold
 match, the threshold decaying linearly with the episode's steps (5e-3, minus 5e-5 per step); the
 probability is spread equally over the matches (uniform when none matches).
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 from tandem3d_ms.learner.recognition import DEFAULT_THRESHOLD, MAX_POINTS, RecognitionWrapper
 
@@ -45,6 +47,7 @@ class ICPDiscriminator:
         self.tolerance = tolerance
         self.keep_heights = keep_heights  # False: the centroids are aligned in z too
         self.num_objects = len(self.clouds)
+        self._trees: dict[int, tuple[np.ndarray, cKDTree]] = {}  # each object's cloud and its k-d tree
 
     def errors(self, positions: np.ndarray) -> np.ndarray:
         """(K,) each object's error for the readings' positions (N, 3): the smallest root-mean-square distance
@@ -58,9 +61,9 @@ class ICPDiscriminator:
         needs them (``ICPSearch.matches``)."""
         return ICPSearch(self, positions)
 
-    def register(self, positions: np.ndarray, object_index: int, yaw: float) -> float:
-        """The root-mean-square distance (metres) of the positions (N, 3) to object `object_index`'s points
-        after ICP from `yaw` (the x-y centroids aligned, the heights as read)."""
+    def initial_transform(self, positions: np.ndarray, object_index: int, yaw: float) -> np.ndarray:
+        """(4, 4) ICP's start from `yaw`: the x-y centroids aligned, the heights as read (or, without
+        `keep_heights`, the centroids aligned in z too)."""
         cloud = self.clouds[object_index]
         c, s = np.cos(yaw), np.sin(yaw)
         initial = np.eye(4)
@@ -68,12 +71,68 @@ class ICPDiscriminator:
         initial[:3, 3] = cloud.mean(0) - initial[:3, :3] @ positions.mean(0)
         if self.keep_heights:
             initial[2, 3] = 0.0
-        _, _, cost = trimesh.registration.icp(positions, cloud, initial=initial, threshold=self.tolerance,
-                                              max_iterations=self.max_iterations, scale=False, reflection=False)
+        return initial
+
+    def register(self, positions: np.ndarray, object_index: int, yaw: float) -> float:
+        """The root-mean-square distance (metres) of the positions (N, 3) to object `object_index`'s points
+        after trimesh's ICP from `yaw` (the reference ``register_yaws`` reproduces)."""
+        _, _, cost = trimesh.registration.icp(positions, self.clouds[object_index],
+                                              initial=self.initial_transform(positions, object_index, yaw),
+                                              threshold=self.tolerance, max_iterations=self.max_iterations,
+                                              scale=False, reflection=False)
         # trimesh's cost is the mean squared distance to the matched object points (procrustes' weighted sum
         # of squared distances, the weights summing to 1), so its root is the root-mean-square distance in
         # metres, which the threshold is read in.
         return float(np.sqrt(cost))
+
+    def register_yaws(self, positions: np.ndarray, object_index: int, yaws: np.ndarray) -> np.ndarray:
+        """(Y,) ``register`` for each of `yaws`, the Y registrations run side by side with the object's k-d
+        tree built once: each iteration finds every yaw's nearest object points in one query and makes one
+        batched SVD; the rest is trimesh's Procrustes (no scale, no reflection) step for step, each array
+        made as trimesh makes it, so that every sum runs in the same order and the errors are trimesh's to
+        the last bit.  Each yaw stops where trimesh's loop would."""
+        cloud, tree = self._tree(object_index)
+        positions = np.asarray(positions, dtype=np.float64)
+        n = len(positions)
+        weight = (np.ones(n) / np.ones(n).sum()).reshape(-1, 1)  # procrustes' uniform weights
+        moved = [np.ascontiguousarray(_transform(positions, self.initial_transform(positions, object_index, y)))
+                 for y in yaws]
+        cost = np.full(len(yaws), np.inf)
+        old_cost = np.full(len(yaws), np.inf)
+        running = list(range(len(yaws)))  # the yaws whose loop has not stopped
+        for _ in range(self.max_iterations):
+            _, nearest = tree.query(np.concatenate([moved[y] for y in running]), 1)
+            closest = np.split(cloud[nearest], len(running))
+            centres, targets = [], []
+            for y, b in zip(running, closest):
+                a = moved[y]
+                a_centre, b_centre = (a * weight).sum(axis=0), (b * weight).sum(axis=0)
+                centres.append((a_centre, b_centre))
+                targets.append(np.dot((b - b_centre).T, (a - a_centre) * weight))
+            u, _, vh = np.linalg.svd(np.stack(targets))
+            u, vh = [x.copy() for x in u], [x.copy() for x in vh]
+            det = np.linalg.det(np.stack([np.dot(x, y) for x, y in zip(u, vh)]))
+            still = []
+            for i, (y, b) in enumerate(zip(running, closest)):
+                (a_centre, b_centre), a = centres[i], moved[y]
+                rotation = np.dot(np.dot(u[i], np.diag([1, 1, det[i]])), vh[i])
+                matrix = np.eye(4)
+                matrix[:3, :3], matrix[:3, 3] = rotation, b_centre - np.dot(rotation, a_centre)
+                moved[y] = np.ascontiguousarray(_transform(a, matrix))
+                cost[y] = (((b - moved[y]) ** 2) * weight).sum()
+                if not old_cost[y] - cost[y] < self.tolerance:
+                    old_cost[y] = cost[y]
+                    still.append(y)
+            running = still
+            if not running:
+                break
+        return np.sqrt(cost)
+
+    def _tree(self, object_index: int) -> tuple[np.ndarray, cKDTree]:
+        cloud = self.clouds[object_index]
+        if object_index not in self._trees or self._trees[object_index][0] is not cloud:
+            self._trees[object_index] = (cloud, cKDTree(cloud))
+        return self._trees[object_index]
 
     def probabilities(self, positions: np.ndarray, step: int) -> np.ndarray:
         """(K,) equal probability over the objects matching within the threshold at this step."""
@@ -94,12 +153,22 @@ class ICPDiscriminator:
         return matches / matches.sum()
 
 
+def _transform(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """trimesh's ``transform_points``: the points unchanged where the matrix is within 1e-8 of the identity."""
+    if np.abs(matrix - np.eye(4)).max() < 1e-8:
+        return points.copy()
+    return np.dot(matrix, np.column_stack((points, np.ones(len(points)))).T).T[:, :3]
+
+
 class ICPSearch:
     """One cloud's ICP runs, made only as far as a match threshold needs them: an object matches once any
     yaw's error is below the threshold, so its remaining yaws wait until a lower threshold (a later step of
     the episode, the same cloud) asks again; an object that does not match has had all its yaws run.  The
     matches are exactly those of the smallest error over all yaws (``ICPDiscriminator.errors``), at a
-    fraction of the ICP runs while many objects match."""
+    fraction of the ICP runs while many objects match.  Yaws run `YAWS_AT_ONCE` at a time
+    (``ICPDiscriminator.register_yaws``)."""
+
+    YAWS_AT_ONCE = 9
 
     def __init__(self, icp: ICPDiscriminator, positions: np.ndarray):
         self.icp = icp
@@ -111,9 +180,9 @@ class ICPSearch:
 
     def _run_until(self, k: int, threshold: float) -> None:
         while self.best[k] >= threshold and self.next_yaw[k] < len(self.icp.yaws):
-            error = self.icp.register(self.positions, k, self.icp.yaws[self.next_yaw[k]])
-            self.best[k] = min(self.best[k], error)
-            self.next_yaw[k] += 1
+            yaws = self.icp.yaws[self.next_yaw[k]:self.next_yaw[k] + self.YAWS_AT_ONCE]
+            self.best[k] = min(self.best[k], self.icp.register_yaws(self.positions, k, yaws).min())
+            self.next_yaw[k] += len(yaws)
 
     def matches(self, threshold: float) -> np.ndarray:
         """(K,) bool: the objects whose smallest error over all yaws is below `threshold`."""
