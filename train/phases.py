@@ -130,6 +130,13 @@ class DiscriminatorBatches:
         return discriminator_step(self.state.discriminator, self.state.disc_optimizer, clouds.to(device),
                                   mask.to(device), labels.to(device))
 
+    def buffer_steps(self, updates: int) -> list[tuple[float, float]]:
+        """`updates` steps whose batches are filled from the explorer's labelled clouds (``TrainState.buffer``);
+        none while the buffer is empty."""
+        state = self.state
+        return [self.step(lambda n: state.buffer.sample(state.generator, n))
+                for _ in range(updates if state.buffer.size else 0)]
+
 
 def compute_threads(state: TrainState, alone: bool) -> None:
     """Torch threads of the main process: every core while no worker steps (`alone`: between rollouts the
@@ -396,8 +403,7 @@ def dagger(state: TrainState) -> None:
                     demo_actor_loss, value_loss = demo_losses(state, half)
                     bc_loss = 0.5 * (bc_loss + demo_actor_loss)
                 explorer_step(state, bc_loss + recipe.ppo.vf_coef * value_loss)
-            stats = [batches.step(lambda n: state.buffer.sample(state.generator, n))
-                     for _ in range(cfg.disc_updates if state.buffer.size else 0)]
+            stats = batches.buffer_steps(cfg.disc_updates)
             disc_loss, disc_accuracy = map(float, np.mean(stats, axis=0)) if stats else (float("nan"),) * 2
             send_discriminator(state, envs)
             compute_threads(state, alone=False)

@@ -118,8 +118,7 @@ def ppo(state: TrainState) -> None:
 
     def discriminator_steps() -> list:
         with learner_precision(device, cfg.bf16):  # autocast is per thread
-            return [batches.step(lambda n: state.buffer.sample(state.generator, n))
-                    for _ in range(cfg.disc_updates if state.buffer.size else 0)]
+            return batches.buffer_steps(cfg.disc_updates)
 
     beside = ThreadPoolExecutor(max_workers=1)
     try:
