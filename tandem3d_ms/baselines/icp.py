@@ -95,8 +95,8 @@ class ICPDiscriminator:
         positions = np.asarray(positions, dtype=np.float64)
         n = len(positions)
         weight = (np.ones(n) / np.ones(n).sum()).reshape(-1, 1)  # procrustes' uniform weights
-        moved = [np.ascontiguousarray(_transform(positions, self.initial_transform(positions, object_index, y)))
-                 for y in yaws]
+        starts = [self.initial_transform(positions, object_index, y) for y in yaws]
+        moved = [np.ascontiguousarray(trimesh.transform_points(positions, start)) for start in starts]
         cost = np.full(len(yaws), np.inf)
         old_cost = np.full(len(yaws), np.inf)
         running = list(range(len(yaws)))  # the yaws whose loop has not stopped
@@ -118,7 +118,7 @@ class ICPDiscriminator:
                 rotation = np.dot(np.dot(u[i], np.diag([1, 1, det[i]])), vh[i])
                 matrix = np.eye(4)
                 matrix[:3, :3], matrix[:3, 3] = rotation, b_centre - np.dot(rotation, a_centre)
-                moved[y] = np.ascontiguousarray(_transform(a, matrix))
+                moved[y] = np.ascontiguousarray(trimesh.transform_points(a, matrix))
                 cost[y] = (((b - moved[y]) ** 2) * weight).sum()
                 if not old_cost[y] - cost[y] < self.tolerance:
                     old_cost[y] = cost[y]
@@ -151,13 +151,6 @@ class ICPDiscriminator:
         if not matches.any():
             return np.full(self.num_objects, 1.0 / self.num_objects)
         return matches / matches.sum()
-
-
-def _transform(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    """trimesh's ``transform_points``: the points unchanged where the matrix is within 1e-8 of the identity."""
-    if np.abs(matrix - np.eye(4)).max() < 1e-8:
-        return points.copy()
-    return np.dot(matrix, np.column_stack((points, np.ones(len(points)))).T).T[:, :3]
 
 
 class ICPSearch:
