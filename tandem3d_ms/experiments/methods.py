@@ -15,8 +15,8 @@ tandem3d       the TANDEM3D explorer                 the co-trained TANDEM3D dis
 =============  ====================================  ============================================
 
 Weights live in ``assets/checkpoints/<method>_<noise>.pt``; Edge-ICP needs none.  PPO-ICP's file holds the
-TANDEM3D explorer (the same weights as ``tandem3d_<noise>.pt``'s explorer; ``ppo-icp_low.pt`` is a copy of
-``tandem3d_low.pt``, and in ``ppo-icp_high.pt`` the discriminator is an older one; ICP reads neither).
+TANDEM3D explorer (``ppo-icp_<noise>.pt`` is a copy of ``tandem3d_<noise>.pt``; ICP reads neither's
+discriminator).
 """
 from __future__ import annotations
 
