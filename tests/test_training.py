@@ -561,3 +561,33 @@ def test_a_rollout_played_in_a_worker_is_what_the_main_process_would_compute_and
     assert all(label in range(10) for *_, label in out["clouds"])
     again, other = play(1), play(2)
     assert torch.equal(again["actions"], out["actions"]) and not torch.equal(other["actions"], out["actions"])
+
+
+def test_a_belief_critic_starts_at_the_explorers_value_and_reads_the_belief_the_worker_recorded():
+    """``rollout.BeliefCritic``: zero at first (the explorer's critic alone); once its weights are not, a
+    worker's values are the explorer's critic plus its reading of the belief recorded before each move, whose
+    confidence is the discriminator's and whose second entry says whether its guess is the object."""
+    from conftest import make_env
+    from tandem3d_ms.env.vector import EpisodeSeeds
+    from tandem3d_ms.experiments.recognisers import recognition_env
+    from tandem3d_ms.learner.models import Explorer
+    from tandem3d_ms.train.rollout import BeliefCritic, RolloutWorker, policy
+
+    torch.manual_seed(0)
+    explorer, critic = Explorer(recency=True, counters=True), BeliefCritic()
+    belief = torch.tensor([[0.1, 0.0], [0.99, 1.0]])
+    assert torch.equal(critic(belief), torch.zeros(2))
+    for parameter in critic.parameters():
+        torch.nn.init.normal_(parameter)
+    assert not torch.allclose(critic(belief)[0], critic(belief)[1])
+    worker = RolloutWorker(EpisodeSeeds(recognition_env(make_env(max_episode_steps=12)), 1))
+    worker.reset(seed=TRAIN_SEEDS[0] + 5)
+    worker.set_explorer(dict(num_actions=12, recency=True, counters=True), explorer.state_dict(), critic.state_dict())
+    out = worker.rollout(num_steps=30, iteration=1, max_points=16, gamma=0.9, mask_rotations=False)
+    with torch.no_grad():
+        _, alone = policy(explorer, out["points"], out["mask"], True, False)
+        _, values = policy(explorer, out["points"], out["mask"], True, False, critic, out["beliefs"])
+    assert torch.allclose(values, out["values"], atol=1e-5) and not torch.allclose(alone, out["values"], atol=1e-3)
+    confidence, right = out["beliefs"].T
+    assert ((confidence > 0) & (confidence <= 1)).all() and set(right.tolist()) <= {0.0, 1.0}
+    assert (confidence[out["dones"] == 1] == 0.1).all()  # an episode begins with no reading: 1 / 10 objects

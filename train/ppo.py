@@ -14,7 +14,9 @@ the first ``critic_warmup_iterations`` train the critic alone; the loss holds a 
 term whose weight anneals from ``kl_coef`` to ``kl_coef_final``; an iteration's epochs stop once approx_kl
 passes ``target_kl``.  The critic reads the encoder's features detached (``detach_critic``), so value
 learning does not move the policy.  Truncated episodes are bootstrapped from the critic's value of their
-last observation (as ManiSkill's ppo.py does).  Every ``validate_every`` iterations the explorer is
+last observation (as ManiSkill's ppo.py does).  With ``belief_critic`` the value adds a ``rollout.BeliefCritic``
+of the discriminator's confidence and whether its guess is right, learning at its own rate: the actor reads
+what it always read, the advantages become less noisy.  Every ``validate_every`` iterations the explorer is
 validated as evaluation runs it (greedy, the recovery, 2,000-step episodes) on validation seeds, and the
 best validated networks are kept in best.pt.  With ``bf16`` the update and the discriminator steps run
 under bfloat16 autocast; the rollout's log-probabilities stay float32.
@@ -32,7 +34,7 @@ from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.learner.models import trim
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, episode_stats, export,
                                       recognition_envs, send_discriminator, set_lr, validate)
-from tandem3d_ms.train.rollout import ROTATIONS, policy
+from tandem3d_ms.train.rollout import ROTATIONS, BeliefCritic, policy
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 
@@ -100,6 +102,13 @@ def ppo(state: TrainState) -> None:
     start_policy.load_state_dict(state.extra["start_policy"])
     for parameter in start_policy.parameters():
         parameter.requires_grad_(False)
+    belief_critic = belief_optimizer = None
+    if cfg.belief_critic:
+        belief_critic = BeliefCritic().to(device)
+        belief_optimizer = torch.optim.Adam(belief_critic.parameters(), lr=cfg.belief_critic_learning_rate)
+        if "belief_critic" in state.extra:
+            belief_critic.load_state_dict(state.extra["belief_critic"])
+            belief_optimizer.load_state_dict(state.extra["belief_optimizer"])
     batches = DiscriminatorBatches(state, demo_share=0.0)
     set_lr(state.disc_optimizer, cfg.disc_learning_rate)
     best = dict(saved.get("best", {}))
@@ -133,15 +142,16 @@ def ppo(state: TrainState) -> None:
 
             # -- rollout: every worker plays its num_steps moves with this explorer (``rollout.RolloutWorker``),
             # while this process's thread takes the discriminator's steps on the clouds collected so far
-            envs.call("set_explorer", config, {k: v.detach().cpu() for k, v in explorer.state_dict().items()})
+            envs.call("set_explorer", config, {k: v.detach().cpu() for k, v in explorer.state_dict().items()},
+                      None if belief_critic is None else {k: v.cpu() for k, v in belief_critic.state_dict().items()})
             disc_stats = beside.submit(discriminator_steps)
             parts = envs.call("rollout", cfg.num_steps, iteration, recipe.max_points, cfg.gamma, cfg.mask_rotations)
             rollout_done = time.perf_counter()
             stats = disc_stats.result()
             clock_parts["discriminator"] = time.perf_counter() - rollout_done  # its wait after the rollout
             stacked = lambda key: torch.stack([part[key] for part in parts], 1).to(device)  # noqa: E731  (T, E, ...)
-            points_buf, mask_buf, actions, logprobs, values, rewards, dones = map(
-                stacked, ("points", "mask", "actions", "logprobs", "values", "rewards", "dones"))
+            points_buf, mask_buf, actions, logprobs, values, rewards, dones, beliefs = map(
+                stacked, ("points", "mask", "actions", "logprobs", "values", "rewards", "dones", "beliefs"))
             next_value = torch.tensor([part["next_value"] for part in parts], device=device)
             next_done = torch.tensor([part["next_done"] for part in parts], device=device)
             episodes = [episode for part in parts for episode in part["episodes"]]
@@ -160,7 +170,7 @@ def ppo(state: TrainState) -> None:
             t0 = time.perf_counter()
             advantages, returns = gae(rewards, values, dones, next_value, next_done, cfg.gamma, cfg.gae_lambda)
             flat = lambda x: x.reshape(batch_size, *x.shape[2:])  # noqa: E731
-            b_points, b_mask, b_actions = flat(points_buf), flat(mask_buf), flat(actions)
+            b_points, b_mask, b_actions, b_beliefs = flat(points_buf), flat(mask_buf), flat(actions), flat(beliefs)
             b_logprobs, b_advantages, b_returns, b_values = flat(logprobs), flat(advantages), flat(returns), flat(values)
 
             # -- update (the start policy's log-probabilities, for the KL to it, once per batch)
@@ -179,7 +189,8 @@ def ppo(state: TrainState) -> None:
                     width = int(b_mask[index].sum(1).max())
                     points, mask = b_points[index, :width], b_mask[index, :width]
                     with learner_precision(device, cfg.bf16):
-                        logits, value = policy(explorer, points, mask, cfg.detach_critic, cfg.mask_rotations)
+                        logits, value = policy(explorer, points, mask, cfg.detach_critic, cfg.mask_rotations,
+                                               belief_critic, b_beliefs[index])
                     dist = torch.distributions.Categorical(logits=logits)
                     new_logprob = dist.log_prob(b_actions[index])
                     with torch.no_grad():
@@ -199,9 +210,14 @@ def ppo(state: TrainState) -> None:
                     else:
                         loss = loss + kl_coef * kl_to_start
                     state.optimizer.zero_grad()
+                    if belief_optimizer is not None:
+                        belief_optimizer.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(explorer.parameters(), cfg.max_grad_norm)
                     state.optimizer.step()
+                    if belief_optimizer is not None:
+                        torch.nn.utils.clip_grad_norm_(belief_critic.parameters(), cfg.max_grad_norm)
+                        belief_optimizer.step()
                     if cfg.target_kl is not None and not warmup and kls[-1] > cfg.target_kl:
                         stop = True
                         break
@@ -239,6 +255,9 @@ def ppo(state: TrainState) -> None:
                   f"{row['steps_per_s']} steps/s" + (f"; validation success {row['val_success_rate']:.3f}, "
                                                      f"#actions {row['val_actions_mean']:.1f}" if "val_success_rate" in row else ""))
             if iteration % cfg.checkpoint_every == 0 or iteration == iterations:
+                if belief_critic is not None:
+                    state.extra["belief_critic"] = copy.deepcopy(belief_critic.state_dict())
+                    state.extra["belief_optimizer"] = copy.deepcopy(belief_optimizer.state_dict())
                 clock.save(iteration=iteration, best=best)
     finally:
         beside.shutdown()

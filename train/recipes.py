@@ -127,6 +127,11 @@ class PPO:
     kl_coef_final: float = 0.05
     detach_critic: bool = True
     """the critic's gradients stop at the shared encoder, so value learning does not move the policy"""
+    belief_critic: bool = False
+    """the value also reads the discriminator's belief before each move (its confidence, whether its guess is
+    right) through a small network of its own (``rollout.BeliefCritic``), learning at
+    `belief_critic_learning_rate`; the actor does not read it (an asymmetric critic)"""
+    belief_critic_learning_rate: float = 1e-3
     max_episode_steps: int = 200
     """training episodes are cut here (bootstrapped from the critic); validation runs the full 2,000"""
     temperature: float = 1.0
@@ -252,7 +257,7 @@ def _smoke() -> Recipe:
         trajectories=Trajectories(episodes=2, steps=30, val_episodes=2, val_steps=30, disc_steps=4, eval_every=2,
                                   chunk=1),
         ppo=PPO(total_timesteps=64, num_steps=8, max_episode_steps=30, disc_updates=1, critic_warmup_iterations=1,
-                validate_every=2, validation_episodes=2, validation_steps=50, checkpoint_every=1),
+                validate_every=2, validation_episodes=2, validation_steps=50, checkpoint_every=1, belief_critic=True),
         noise_fine_tune=NoiseFineTune(steps=2, interpolation=(0.0, 1.0), validation_episodes=2, validation_steps=50,
                                       checkpoint_every=1),
     )
