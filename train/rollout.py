@@ -41,7 +41,8 @@ class BeliefCritic(nn.Module):
 
     def forward(self, belief: torch.Tensor) -> torch.Tensor:
         confidence, right = belief[..., 0].float(), belief[..., 1].float()
-        surprise = -torch.log1p(-confidence.clamp(max=0.9999)) / 9.21  # 0 at 0, 1 at 0.9999: near the threshold
+        # -ln(1 - confidence) / 9.21 (= -ln(1 - 0.9999)): 0 at 0, 1 at 0.9999, spreading out those near the threshold
+        surprise = -torch.log1p(-confidence.clamp(max=0.9999)) / 9.21
         return self.net(torch.stack([confidence, right, surprise], -1)).squeeze(-1)
 
 
@@ -88,9 +89,11 @@ class RolloutWorker(gym.Wrapper):
         if self.explorer is None or self._config != config:
             self.explorer, self._config = Explorer(**config).eval(), dict(config)
         self.explorer.load_state_dict(state)
-        self.belief_critic = None
-        if belief_critic is not None:
-            self.belief_critic = BeliefCritic().eval()
+        if belief_critic is None:
+            self.belief_critic = None
+        else:
+            if self.belief_critic is None:
+                self.belief_critic = BeliefCritic().eval()
             self.belief_critic.load_state_dict(belief_critic)
 
     def _inputs(self, obs: dict, max_points: int, recency: bool, counters: bool):
@@ -147,5 +150,5 @@ class RolloutWorker(gym.Wrapper):
             next_value = float(policy(explorer, *self._inputs(obs, **flags), True, mask_rotations, critic,
                                       torch.tensor([self._belief]))[1][0])
         return dict(points=points, mask=mask, actions=actions, logprobs=logprobs, values=values, rewards=rewards,
-                    dones=dones, beliefs=beliefs, next_value=next_value, next_done=self._done, episodes=episodes, started=started,
-                    clouds=clouds, inference_s=inference)
+                    dones=dones, beliefs=beliefs, next_value=next_value, next_done=self._done, episodes=episodes,
+                    started=started, clouds=clouds, inference_s=inference)
