@@ -4,6 +4,10 @@ difference with 95 % bootstrap intervals (episodes resampled together, so both s
 usage: python benchmarks/compare_checkpoints.py A.pt B.pt --noise low --episodes 1000 --seed 1000000 \\
          [--localization-mean 0.01] [--contact-prob 0.024] [--journal-dir DIR] [--json OUT]
 With --journal-dir an interrupted comparison continues where it stopped (one journal per checkpoint).
+
+--validation FIRST plays validation episodes FIRST .. FIRST + episodes - 1 of run seed --run-seed instead
+(training seeds, ``tandem3d_ms.env.seeds``): the comparison that chooses what to ship, which must never
+look at the evaluation seeds that Table I and ``tandem3d eval`` report.
 """
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tandem3d_ms.env.seeds import check_eval_seeds
+from tandem3d_ms.env.seeds import check_eval_seeds, training_seeds
 from tandem3d_ms.experiments.methods import method_spec, run_episodes
 
 
@@ -23,19 +27,36 @@ def bootstrap(values: np.ndarray, rng: np.random.Generator, draws: int = 10_000)
     return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
+def first_seed(episodes: int, seed: int, validation: int | None, run_seed: int) -> int:
+    """The first episode seed: evaluation seed `seed`, or with `validation` that episode of run seed
+    `run_seed`'s validation block; bad values are refused before any episode runs."""
+    if validation is None:
+        check_eval_seeds(seed, episodes)
+        return seed
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"--episodes={episodes!r}; expected a positive integer")
+    return training_seeds("validation", run_seed, episodes, first=validation).start
+
+
 def main() -> dict:
     parser = argparse.ArgumentParser()
     parser.add_argument("checkpoints", nargs=2, type=Path)
     parser.add_argument("--noise", default="low", choices=["none", "low", "high"])
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=1_000_000)
+    parser.add_argument("--validation", type=int, metavar="FIRST",
+                        help="play validation episodes FIRST.. of --run-seed (training seeds) instead of --seed")
+    parser.add_argument("--run-seed", type=int, default=0)
     parser.add_argument("--num-envs", type=int, default=2)
     parser.add_argument("--contact-prob", type=float)
     parser.add_argument("--localization-mean", type=float)
     parser.add_argument("--journal-dir", type=Path)
     parser.add_argument("--json", type=Path)
     cli = parser.parse_args()
-    check_eval_seeds(cli.seed, cli.episodes)
+    try:
+        seed = first_seed(cli.episodes, cli.seed, cli.validation, cli.run_seed)
+    except ValueError as error:
+        parser.error(str(error))
     noise = {k: v for k, v in (("contact_prob", cli.contact_prob), ("localization_mean", cli.localization_mean))
              if v is not None}
     results = {}
@@ -45,12 +66,14 @@ def main() -> dict:
         if cli.journal_dir is not None:
             cli.journal_dir.mkdir(parents=True, exist_ok=True)
             journal = cli.journal_dir / f"{path.parent.name}_{path.stem}.episodes.jsonl"
-        episodes, wall = run_episodes(spec, cli.episodes, cli.seed, cli.num_envs, journal=journal)
+        episodes, wall = run_episodes(spec, cli.episodes, seed, cli.num_envs, journal=journal)
         results[str(path)] = dict(episodes=episodes, wall_s=wall)
     rng = np.random.default_rng(0)
     a, b = (results[str(p)]["episodes"] for p in cli.checkpoints)
     assert [e["seed"] for e in a] == [e["seed"] for e in b]
-    out = dict(noise=cli.noise, seed=cli.seed, episodes=cli.episodes, **noise, checkpoints={})
+    out = dict(noise=cli.noise, seed=seed, episodes=cli.episodes, **noise, checkpoints={})
+    if cli.validation is not None:
+        out.update(validation=cli.validation, run_seed=cli.run_seed)
     for path, episodes in zip(cli.checkpoints, (a, b)):
         success = np.array([e["success"] for e in episodes], float)
         actions = np.array([e["actions"] for e in episodes], float)
