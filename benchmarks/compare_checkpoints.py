@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tandem3d_ms.env.seeds import check_eval_seeds, training_seeds
+from tandem3d_ms.env.seeds import check_episodes, check_eval_seeds, training_seeds
 from tandem3d_ms.experiments.methods import method_spec, run_episodes
 
 
@@ -33,8 +33,7 @@ def first_seed(episodes: int, seed: int, validation: int | None, run_seed: int) 
     if validation is None:
         check_eval_seeds(seed, episodes)
         return seed
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"--episodes={episodes!r}; expected a positive integer")
+    check_episodes(episodes)
     return training_seeds("validation", run_seed, episodes, first=validation).start
 
 

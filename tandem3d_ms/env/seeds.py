@@ -33,11 +33,16 @@ def training_seeds(phase: str, run_seed: int, count: int, first: int = 0) -> ran
     return range(start, start + count)
 
 
+def check_episodes(episodes) -> None:
+    """Refuse fewer than one episode (or a count that is not an integer)."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"--episodes={episodes!r}; expected a positive integer")
+
+
 def check_eval_seeds(seed, episodes: int) -> None:
     """Refuse evaluation seeds `seed` .. `seed + episodes - 1` outside [0, 2^31) (the training half), and
     fewer than one episode."""
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"--episodes={episodes!r}; expected a positive integer")
+    check_episodes(episodes)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed + episodes > EVAL_SEEDS.stop:
         raise ValueError(f"--seed={seed!r} with --episodes={episodes}; expected evaluation seeds in [0, 2^31): "
                          "seeds from 2^31 on are training's")
