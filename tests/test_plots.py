@@ -45,8 +45,9 @@ def test_eval_writes_its_plots_and_episodes_record_their_beliefs(tmp_path):
     episode = EpisodeRunner(spec).run(7)
     counts = [b[0] for b in episode["beliefs"]]
     assert counts == sorted(set(counts)) and len(counts) == min(episode["points"], 32)
+    assert episode["terminated"] and episode["points"] <= 32  # so the last belief is the one that ended it
     last = episode["beliefs"][-1]
-    assert last[1] > 0.98 and last[2] == int(episode["success"])  # the belief that ended the episode
+    assert last[1] >= 0.98 and last[2] == int(episode["success"])  # confidences are kept to 3 decimals
 
 
 @pytest.mark.slow
