@@ -10,9 +10,10 @@ and each gate's read it.  The explorer never reads a discriminator, so its moves
 episode would stop, and every rule below is replayed on the same trajectories: an episode stops at the
 first reading where its rule holds and succeeds if the checkpoint's discriminator then names the object
 (an episode its rule never stops within `steps` counts as a failure, as "not stopped").
-Rules: the paper's (confidence > threshold); the gate alone; "veto c": the paper's, and the gate names
-the same object with confidence >= c; "either": either sure and both agree; "mean": the mean of the
-two confidences > 0.95 and both agree.  With more than one gate, each is replayed on its own.
+Rules: the paper's (confidence > threshold, and "alone t": > t); the gate alone; "veto c": the paper's,
+and the gate names the same object with confidence >= c; "either": either sure and both agree; "mean t":
+both name the same object and their mean confidence (the two-member ensemble's) passes t.  With more
+than one gate, each is replayed on its own.
 """
 from __future__ import annotations
 
@@ -43,6 +44,8 @@ class Args:
     steps: int = 500
     """steps of each episode (the cap of what the rules can stop)"""
     vetoes: tuple[float, ...] = (0.0, 0.5, 0.8, 0.9)
+    means: tuple[float, ...] = (0.9, 0.93, 0.95, 0.97, 0.98)
+    """thresholds of the ensemble's mean confidence ("mean t"), and of the checkpoint's own ("alone t")"""
     out: Optional[Path] = None
     """write the rules' results here as JSON (refused if it exists)"""
 
@@ -86,14 +89,16 @@ def replay(episodes: list[dict], rule) -> dict:
     return dict(success_rate=a[:, 0].mean(), actions_mean=a[:, 1].mean(), not_stopped=a[:, 2].mean())
 
 
-def rules(threshold: float, gate: int, vetoes) -> dict:
+def rules(threshold: float, gate: int, vetoes, means=()) -> dict:
     """Stop rules on a belief row, reading gate number `gate`'s prediction and confidence."""
     p, c = 3 + 2 * gate, 4 + 2 * gate
     out = {"paper's": lambda b: b[2] > threshold, "gate alone": lambda b: b[c] > threshold}
     for v in vetoes:
         out[f"veto {v:g}"] = lambda b, v=v: b[2] > threshold and b[p] == b[1] and b[c] >= v
     out["either"] = lambda b: (b[2] > threshold or b[c] > threshold) and b[p] == b[1]
-    out["mean"] = lambda b: (b[2] + b[c]) / 2 > 0.95 and b[p] == b[1]
+    for t in means:
+        out[f"alone {t:g}"] = lambda b, t=t: b[2] > t
+        out[f"mean {t:g}"] = lambda b, t=t: (b[2] + b[c]) / 2 > t and b[p] == b[1]
     return out
 
 
@@ -122,7 +127,7 @@ def main(args: Args) -> dict:
     for g, gate_path in enumerate(args.gates):
         print(f"  gate: {gate_path}")
         results[gate_path] = {}
-        for name, rule in rules(spec.threshold, g, args.vetoes).items():
+        for name, rule in rules(spec.threshold, g, args.vetoes, args.means).items():
             row = results[gate_path][name] = replay(episodes, rule)
             print(f"    {name:<12} success {row['success_rate']:.3f}, #actions {row['actions_mean']:6.1f}, "
                   f"not stopped {row['not_stopped']:.3f}")

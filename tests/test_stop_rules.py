@@ -38,6 +38,10 @@ def test_each_rule_stops_at_its_first_reading_and_is_judged_there(stop_rules):
     assert replay("veto 0.65", [SURE_AND_WRONG_THEN_RIGHT]) == dict(success_rate=1.0, actions_mean=30.0,
                                                                     not_stopped=0.0)
     assert replay("gate alone", [SURE_AND_WRONG_THEN_RIGHT])["actions_mean"] == 30.0
+    means = stop_rules.rules(0.98, 0, vetoes=(), means=(0.8,))
+    # the ensemble's mean (0.99 + 0.60) / 2 does not pass 0.8, nor does a disagreement; (0.995 + 0.99) / 2 does
+    assert stop_rules.replay([SURE_AND_WRONG_THEN_RIGHT], means["mean 0.8"])["actions_mean"] == 30.0
+    assert stop_rules.replay([SURE_AND_WRONG_THEN_RIGHT], means["alone 0.8"])["actions_mean"] == 10.0
 
 
 def test_an_episode_no_rule_stops_is_a_failure_at_its_last_step(stop_rules):
