@@ -57,8 +57,7 @@ def record(runner, gates, seed: int, steps: int, max_points: int) -> dict:
 
     from tandem3d_ms.learner.recognition import readings_batch
 
-    env = runner.env
-    env.threshold = 1.0  # confidence never passes it: nothing stops the episode before `steps`
+    env = runner.env  # its threshold at 1.0 (``main``): nothing stops the episode before `steps`
     obs, _ = env.reset(seed=seed)
     act, count, beliefs, info = runner.explorer(seed), -1, [], {}
     for step in range(1, steps + 1):
@@ -121,6 +120,7 @@ def main(args: Args) -> dict:
              if v is not None}
     spec, path = method_spec("tandem3d", args.noise, checkpoint=args.checkpoint, max_episode_steps=args.steps, **noise)
     runner = EpisodeRunner(spec)
+    runner.env.threshold = 1.0  # confidence never passes it; the rules below apply spec.threshold themselves
     episodes = [record(runner, gates, first + i, args.steps, spec.max_points) for i in range(args.episodes)]
     results = {}
     print(f"{path}, {args.noise} noise {noise or ''}, {args.episodes} episodes from seed {first}, {args.steps} steps")
