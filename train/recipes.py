@@ -241,10 +241,9 @@ def _paper_recipe(noise: str) -> Recipe:
         behaviour_cloning=BehaviourCloning(steps=3000),
         dagger=Dagger(rounds=16, steps=1024, bc_steps=400),
         trajectories=Trajectories(episodes=2500, steps=100, val_episodes=300, disc_steps=6000),
-        # low: the critic reads the discriminator's belief, which lets GAE lean on it (lambda 0.8) and the
-        # policy learn at 1e-4 (docs/results.md, the fourth low run); high was trained before it, as PPO's defaults
-        ppo=PPO(total_timesteps=250_000, belief_critic=True, gae_lambda=0.8, learning_rate=1e-4) if noise == "low"
-        else PPO(total_timesteps=250_000),
+        # the critic reads the discriminator's belief, which lets GAE lean on it (lambda 0.8) and the policy
+        # learn at 1e-4 (docs/results.md, the fourth low run and the second high run)
+        ppo=PPO(total_timesteps=250_000, belief_critic=True, gae_lambda=0.8, learning_rate=1e-4),
         # no noise_fine_tune: on validation episodes it traded low-noise #actions for 10 mm success about one
         # for one (docs/results.md); --noise-fine-tune.steps 2000 turns it on
     )
