@@ -17,7 +17,7 @@ recording).  Variants:
 
 usage: python benchmarks/discriminator_inputs.py runs/dn/train_clean.pt --held-out runs/dn/train_clean.pt \
            runs/dn/held_loc10.pt --out runs/dn/inputs.json
-(trajectories: ``tandem3d trajectories``; the first file's trajectories are the training set)
+(trajectories: ``tandem3d trajectories``; the positional files' trajectories are the training set)
 """
 from __future__ import annotations
 
@@ -43,8 +43,8 @@ VARIANTS = ("normals", "positions", "normals-displaced", "positions-displaced")
 
 @dataclass
 class Args:
-    trajectories: tyro.conf.Positional[Path]
-    """``tandem3d trajectories`` output whose trajectories are the training set"""
+    trajectories: tyro.conf.Positional[tuple[Path, ...]]
+    """``tandem3d trajectories`` outputs whose trajectories together are the training set"""
     held_out: tuple[Path, ...]
     """files whose held-out trajectories each variant is scored on"""
     checkpoint: Path = SHIPPED
@@ -114,7 +114,7 @@ def main(args: Args) -> dict:
                 raise SystemExit(f"--save-dir {args.save_dir} holds {name}.pt; give a new folder (nothing is "
                                  "overwritten)")
     try:
-        trajectories, _ = load_trajectories(args.trajectories)
+        trajectories = [t for path in args.trajectories for t in load_trajectories(path)[0]]
         held_out = {str(path): load_trajectories(path)[1] for path in args.held_out}
         data = load_checkpoint(args.checkpoint, require=("discriminator",))
     except CheckpointError as error:
@@ -124,7 +124,8 @@ def main(args: Args) -> dict:
             raise SystemExit(f"--held-out {path} holds no held-out trajectories")
     prefixes = all_prefixes(trajectories)
     torch.set_num_threads(2)
-    results = dict(checkpoint=str(args.checkpoint), trajectories=str(args.trajectories), prefixes=len(prefixes),
+    results = dict(checkpoint=str(args.checkpoint), trajectories=[str(p) for p in args.trajectories],
+                   prefixes=len(prefixes),
                    steps=args.steps, learning_rate=args.learning_rate, batch=args.batch, displace=args.displace,
                    displace_from=args.displace_from, displace_share=args.displace_share,
                    threshold=args.threshold, variants={})
@@ -167,7 +168,7 @@ def main(args: Args) -> dict:
                                                       learning_rate=args.learning_rate,
                                                       displace_share=displace_share, displace=args.displace,
                                                       displace_from=args.displace_from,
-                                                      trajectories=str(args.trajectories))
+                                                      trajectories=[str(p) for p in args.trajectories])
             save_checkpoint(args.save_dir / f"{name}.pt", payload)
     if args.out is not None:
         tmp = args.out.with_suffix(".tmp")
