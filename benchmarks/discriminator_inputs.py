@@ -22,7 +22,6 @@ usage: python benchmarks/discriminator_inputs.py runs/dn/train_clean.pt --held-o
 from __future__ import annotations
 
 import copy
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ import torch
 import tyro
 
 from tandem3d_ms.env.noise import displace_readings
+from tandem3d_ms.experiments.evaluate import write_json
 from tandem3d_ms.learner.checkpoint import CheckpointError, load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.learner.models import Discriminator
 from tandem3d_ms.train.trajectories import all_prefixes, load_trajectories, prefix_batch, stopping_summary
@@ -114,8 +114,9 @@ def main(args: Args) -> dict:
                 raise SystemExit(f"--save-dir {args.save_dir} holds {name}.pt; give a new folder (nothing is "
                                  "overwritten)")
     try:
-        trajectories = [t for path in args.trajectories for t in load_trajectories(path)[0]]
-        held_out = {str(path): load_trajectories(path)[1] for path in args.held_out}
+        loaded = {path: load_trajectories(path) for path in {*args.trajectories, *args.held_out}}  # each file once
+        trajectories = [t for path in args.trajectories for t in loaded[path][0]]
+        held_out = {str(path): loaded[path][1] for path in args.held_out}
         data = load_checkpoint(args.checkpoint, require=("discriminator",))
     except CheckpointError as error:
         raise SystemExit(str(error)) from None
@@ -171,9 +172,7 @@ def main(args: Args) -> dict:
                                                       trajectories=[str(p) for p in args.trajectories])
             save_checkpoint(args.save_dir / f"{name}.pt", payload)
     if args.out is not None:
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(results, indent=1))
-        tmp.rename(args.out)
+        write_json(results, args.out)
     return results
 
 
