@@ -19,7 +19,8 @@ from tandem3d_ms.learner.checkpoint import load_checkpoint
 from tandem3d_ms.train.recipes import PRESETS, check, preset, to_dict
 
 TRAIN = [sys.executable, "-W", "ignore", "-m", "tandem3d_ms.cli", "train"]
-PHASE_NAMES = ["demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo", "noise_fine_tune"]
+PHASE_NAMES = ["demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo", "final_trajectories",
+               "noise_fine_tune"]
 # The seed block each recorded phase plays from (the trainer's own phase name -> ``seeds.PHASES`` block).
 SEED_BLOCKS = {"demonstrations": "demonstrations", "dagger": "dagger", "ppo": "ppo", "trajectories": "trajectories",
                "held-out": "held-out", "validation": "validation"}
@@ -61,8 +62,10 @@ def test_every_phase_of_every_recipe_plays_training_seeds(name):
     sizes = dict(demonstrations=recipe.demonstrations.episodes,
                  dagger=recipe.dagger.rounds * 10_000,  # each round's seeds start 10,000 after the last's
                  ppo=recipe.ppo.total_timesteps // batch * batch,  # at most one episode per step
-                 trajectories=recipe.trajectories.episodes, **{"held-out": recipe.trajectories.val_episodes},
-                 validation=max(recipe.ppo.validation_episodes, recipe.noise_fine_tune.validation_episodes))
+                 trajectories=recipe.trajectories.episodes + recipe.final_trajectories.episodes,  # one after the other
+                 **{"held-out": recipe.trajectories.val_episodes},
+                 validation=max(recipe.ppo.validation_episodes, recipe.noise_fine_tune.validation_episodes,
+                                recipe.ppo.validation_episodes + recipe.final_trajectories.validation_episodes))
     played = [training_seeds(phase, recipe.seed, count) for phase, count in sizes.items()]
     for seeds in played:
         assert seeds.start >= 2**31 and seeds.stop <= 2**32
@@ -84,6 +87,7 @@ def test_the_smoke_recipe_runs_every_phase_and_its_export_evaluates(tmp_path):
     assert steps["trajectories"] == (recipe.trajectories.episodes * recipe.trajectories.steps
                                      + recipe.trajectories.val_episodes * recipe.trajectories.val_steps)
     assert steps["ppo"] == recipe.ppo.total_timesteps
+    assert steps["final_trajectories"] == recipe.final_trajectories.episodes * recipe.final_trajectories.steps
     assert all(p["wall_s"] > 0 for p in export["phases"])
     assert export["greedy"] and export["recovery_after"] == 20 and export["recovery_unstick"] and not export["recovery_new_point"]
     for name in ("imitation.pt", "best.pt", "progress.csv", "recipe.json"):
@@ -118,7 +122,7 @@ def test_the_smoke_recipe_runs_every_phase_and_its_export_evaluates(tmp_path):
 def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path):
     """kill -9 in the DAgger rounds, then --resume: the same networks as a run never killed."""
     sizes = ["--recipe", "smoke", "--no-tensorboard", "--dagger.rounds", "4", "--ppo.total-timesteps", "0",
-             "--trajectories.episodes", "0", "--noise-fine-tune.steps", "0"]
+             "--trajectories.episodes", "0", "--final-trajectories.episodes", "0", "--noise-fine-tune.steps", "0"]
     whole = tmp_path / "whole"
     _train(*sizes, "--out", whole, timeout=900)
     killed = tmp_path / "killed"
@@ -153,11 +157,49 @@ def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path)
 
 
 @requires_objects
+def test_a_run_killed_in_the_final_trajectories_phase_resumes_to_the_same_networks(tmp_path):
+    """kill -9 between two chunks of PPO's explorer's trajectories, then --resume: the phase goes on from
+    the saved chunks, not from PPO's start again, and ends with the networks of a run never killed."""
+    sizes = ["--recipe", "smoke", "--no-tensorboard", "--dagger.rounds", "1", "--trajectories.episodes", "0",
+             "--noise-fine-tune.steps", "0", "--ppo.total-timesteps", "32", "--final-trajectories.episodes", "4",
+             "--final-trajectories.disc-steps", "4"]
+    whole = tmp_path / "whole"
+    _train(*sizes, "--out", whole, timeout=900)
+    killed = tmp_path / "killed"
+    process = subprocess.Popen([*TRAIN, *sizes, "--out", str(killed)], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        try:
+            state = load_checkpoint(killed / "state.pt", require=("phase", "progress"))
+            if state["phase"] == "final_trajectories" and json.loads(state["progress"]).get("recorded", 0) >= 1:
+                break
+        except Exception:  # not written yet
+            pass
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    from tandem3d_ms.train.pipeline import begun_phases
+    assert {"ppo", "final_trajectories"} <= begun_phases(killed)
+    assert json.loads(load_checkpoint(killed / "state.pt")["progress"]).get("step", 0) < 4  # killed before its end
+    _train(*sizes, "--out", killed, "--resume", timeout=900)
+    a = torch.load(whole / "export.pt", weights_only=True)
+    b = torch.load(killed / "export.pt", weights_only=True)
+    for part in ("explorer", "discriminator"):
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), (part, key)
+    assert [p["name"] for p in b["phases"]] == [p["name"] for p in a["phases"]]
+    assert [p["name"] for p in a["phases"]][-2:] == ["ppo", "final_trajectories"]
+    kept = [r["interpolation"] for r in json.loads(b["history"]) if r["phase"] == "final_trajectories-kept"]
+    assert len(kept) == 1
+
+
+@requires_objects
 def test_a_recipe_trains_and_evaluates_on_the_objects_it_is_given(tmp_path):
     """--object-ids: the discriminator names only those objects, and eval plays episodes on them alone."""
     out, ids = tmp_path / "two", ["005_tomato_soup_can", "025_mug"]
     _train("--recipe", "smoke", "--out", out, "--no-tensorboard", "--object-ids", *ids, "--dagger.rounds", "1",
-           "--trajectories.episodes", "0", "--ppo.total-timesteps", "0", "--noise-fine-tune.steps", "0", timeout=900)
+           "--trajectories.episodes", "0", "--ppo.total-timesteps", "0", "--final-trajectories.episodes", "0", "--noise-fine-tune.steps", "0", timeout=900)
     export = torch.load(out / "export.pt", weights_only=True)
     assert export["object_ids"] == ids and export["discriminator"]["head.4.bias"].shape == (2,)
     from tandem3d_ms.cli import Eval, run_eval
@@ -172,7 +214,7 @@ def test_a_run_on_ray_trains_the_networks_of_a_run_on_worker_processes(tmp_path)
     actors, PPO validated in Ray tasks beside them; the networks and every validation come out as with
     worker processes."""
     pytest.importorskip("ray")
-    sizes = ["--recipe", "smoke", "--no-tensorboard", "--dagger.rounds", "1", "--noise-fine-tune.steps", "0",
+    sizes = ["--recipe", "smoke", "--no-tensorboard", "--dagger.rounds", "1", "--final-trajectories.episodes", "0", "--noise-fine-tune.steps", "0",
              "--ppo.total-timesteps", "32"]
     for backend in ("process", "ray"):
         _train(*sizes, "--backend", backend, "--out", tmp_path / backend, timeout=900)
@@ -197,6 +239,8 @@ def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
                        (["--synthetic-fraction", "0.8", "--demo-fraction", "0.5"], "at most 1"),
                        (["--noise-fine-tune.share", "2"], "--noise-fine-tune.share=2.0"),
                        (["--trajectories.episodes", "0"], "--noise-fine-tune.steps=2"),
+                       (["--final-trajectories.interpolation", "0.5", "1.0"], "include 0"),
+                       (["--final-trajectories.disc-steps", "0"], "--final-trajectories.disc-steps=0"),
                        (["--init", str(tmp_path / "missing.pt")], "does not exist"),
                        (["--address", "auto"], "--address auto needs --backend ray")]:
         result = _train("--recipe", "smoke", "--out", tmp_path / "run", *args, check_rc=False, timeout=120)
@@ -253,6 +297,9 @@ def test_a_resumed_run_keeps_the_settings_of_the_phases_before_the_one_it_is_in(
     check_run_folder(tmp_path, skipped, resume=True, overwrite=False)
     later = dataclasses.replace(skipped, noise_fine_tune=dataclasses.replace(skipped.noise_fine_tune, steps=5))
     check_run_folder(tmp_path, later, resume=True, overwrite=False)  # the phase after PPO has not run yet
+    final = dataclasses.replace(skipped, final_trajectories=dataclasses.replace(skipped.final_trajectories,
+                                                                                 episodes=2500))
+    check_run_folder(tmp_path, final, resume=True, overwrite=False)  # nor has the final trajectories phase
 
 
 def test_every_shipped_learned_checkpoint_has_a_recipe():
@@ -524,6 +571,43 @@ def test_noise_fine_tune_keeps_the_most_robust_share_within_the_tolerance(monkey
     recipe.noise_fine_tune.interpolation = (0.5, 1.0)
     with pytest.raises(ValueError, match="include 0"):
         check(recipe)
+
+
+def test_the_final_trajectories_phase_keeps_the_share_with_the_lowest_validation_score(monkeypatch):
+    """Of the WiSE-FT shares, the one whose validation score (#actions + 500 x failures) is lowest, each
+    validated on the same validation seeds, after those PPO chose its best networks on; the discriminator is
+    left at that share, and PPO's own (share 0) is kept when no fine-tuned share scores better."""
+    from types import SimpleNamespace
+
+    from tandem3d_ms.train import final_trajectories as F
+
+    recipe = preset("smoke")
+    recipe.final_trajectories.interpolation = (0.0, 0.5, 0.75, 1.0)
+
+    def choose(table):
+        """choose_share with validation read from `table` (share -> (success, #actions))."""
+        net = torch.nn.Linear(3, 2)
+        torch.nn.init.constant_(net.weight, 1.0), torch.nn.init.constant_(net.bias, 1.0)  # the fine-tuned weights
+        firsts, rows = [], []
+
+        def validate(state, episodes, steps, first=0, **noise):
+            assert not noise and episodes == recipe.final_trajectories.validation_episodes
+            firsts.append(first)
+            success, actions = table[round(float(net.weight.detach().mean()), 2)]
+            return dict(success_rate=success, actions_mean=actions, score=actions + 500 * (1 - success))
+
+        monkeypatch.setattr(F, "validate", validate)
+        state = SimpleNamespace(recipe=recipe, discriminator=net, log=lambda **row: rows.append(row),
+                                extra=dict(final_start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}))
+        share = F.choose_share(state, 10, SimpleNamespace(elapsed=lambda: 0.0))
+        assert torch.allclose(net.weight, torch.full_like(net.weight, share))
+        assert firsts == [recipe.ppo.validation_episodes] * 4
+        assert [r["interpolation"] for r in rows if r["phase"] == "final_trajectories-kept"] == [share]
+        return share
+
+    # the full fine-tune is shortest but fails more often: its 35.0 actions cost 10 of score, 0.75's 36.2 only 7
+    assert choose({0.0: (0.990, 39.2), 0.5: (0.988, 37.3), 0.75: (0.986, 36.2), 1.0: (0.970, 35.0)}) == 0.75
+    assert choose({0.0: (0.990, 39.2), 0.5: (0.970, 37.3), 0.75: (0.960, 36.2), 1.0: (0.950, 35.0)}) == 0.0
 
 
 @requires_objects

@@ -1,7 +1,8 @@
 """The imitation phases of a recipe, each a function of the shared ``TrainState``, in the order they run.
 
-demonstrations -> warm_start -> behaviour_cloning -> dagger -> trajectories (then ``train.ppo.ppo`` and
-``train.robustness.noise_fine_tune``, which share the pieces below).
+demonstrations -> warm_start -> behaviour_cloning -> dagger -> trajectories (then ``train.ppo.ppo``,
+``train.final_trajectories.final_trajectories`` and ``train.robustness.noise_fine_tune``, which share the
+pieces below).
 Each phase returns at once when its recipe size is 0 or when it finished before a resume, saves its
 progress to state.pt every checkpoint interval, and picks up from there when the run is resumed.
 """
@@ -20,7 +21,7 @@ from tandem3d_ms.env.objects import YCB10, resolve_objects
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.experiments.methods import method_spec, run_episodes
 from tandem3d_ms.experiments.recognisers import make_recognition_envs
-from tandem3d_ms.learner.checkpoint import save_checkpoint
+from tandem3d_ms.learner.checkpoint import load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.learner.models import trim
 from tandem3d_ms.learner.recognition import explorer_batch, readings_batch
 from tandem3d_ms.learner.synthetic import TouchSampler
@@ -57,17 +58,18 @@ class DiscriminatorBatches:
     """Discriminator batches mixed from sources by share: `batch(main)` takes `recipe.synthetic_fraction` from
     synthetic touches and `recipe.demo_fraction` from demonstrations, `main` (n -> batch) filling the rest;
     every reading is then moved along the surface by a mean distance drawn up to `jitter` (default
-    `recipe.jitter`).  With `localization` (share, metres) that share of the clouds is displaced as
+    `recipe.jitter`); `demo_share` and `synthetic_share` replace the recipe's shares.  With `localization` (share, metres) that share of the clouds is displaced as
     localisation noise displaces readings, along the finger, each cloud by a mean drawn up to those metres."""
 
     def __init__(self, state: TrainState, demo_share: float | None = None, jitter: float | None = None,
-                 localization: tuple[float, float] | None = None):
+                 localization: tuple[float, float] | None = None, synthetic_share: float | None = None):
         self.state, recipe = state, state.recipe
         self.demo_share = recipe.demo_fraction if demo_share is None else demo_share
+        self.synthetic_share = recipe.synthetic_fraction if synthetic_share is None else synthetic_share
         self.jitter = recipe.jitter if jitter is None else jitter
         self.localization = localization
         self.sampler = None
-        if recipe.synthetic_fraction > 0:
+        if self.synthetic_share > 0:
             ids = list(recipe.object_ids) or list(YCB10)
             self.sampler = TouchSampler([a.surface for a in resolve_objects(ids, state.object_dir)], seed=recipe.seed)
             self.noise = make_noise(recipe.noise, **{k: v for k, v in env_kwargs(state).items()
@@ -83,7 +85,7 @@ class DiscriminatorBatches:
     def batch(self, main):
         recipe, parts, left = self.state.recipe, [], self.state.recipe.disc_batch
         has_demo_clouds = any(len(d["readings"]) for d in self.state.demos)
-        for share, draw in [(recipe.synthetic_fraction if self.sampler else 0.0, self.synthetic),
+        for share, draw in [(self.synthetic_share if self.sampler else 0.0, self.synthetic),
                             (self.demo_share if has_demo_clouds else 0.0, self.demonstrations)]:
             n = min(left, int(round(recipe.disc_batch * share)))
             if n > 0:
@@ -188,6 +190,15 @@ def export(state: TrainState, path, **keys):
         {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in state.networks().items()}, greedy=True, **extra,
         recipe=recipe.name, recipe_settings=json.dumps(to_dict(recipe)), phases=list(state.phases),
         global_step=state.global_step, history=json.dumps(state.history), **keys))
+
+
+def load_best(state: TrainState) -> None:
+    """Set the networks to PPO's best validated ones (best.pt, which export.pt holds), where PPO wrote one."""
+    best = state.out / "best.pt"
+    if best.is_file():
+        data = load_checkpoint(best, require=("explorer", "discriminator"))
+        load_state(state.explorer, data["explorer"], "explorer", best)
+        load_state(state.discriminator, data["discriminator"], "discriminator", best)
 
 
 # ---------------------------------------------------------------------- 1. demonstrations
@@ -329,15 +340,15 @@ def explorer_inputs(state: TrainState, obs: dict):
     return points.to(state.device), mask.to(state.device)
 
 
-def validate(state: TrainState, episodes: int, steps: int, **noise) -> dict:
+def validate(state: TrainState, episodes: int, steps: int, first: int = 0, **noise) -> dict:
     """The explorer as evaluation runs it (greedy, the recovery, `steps`-step episodes) on `episodes` validation
-    seeds, under the recipe's noise preset alone or with `noise` (``contact_prob``, ``localization_mean``)
-    raised: success rate, mean #actions and the selection score."""
+    seeds from the block's `first`, under the recipe's noise preset alone or with `noise` (``contact_prob``,
+    ``localization_mean``) raised: success rate, mean #actions and the selection score."""
     path = export(state, state.out / "validate.pt")
     kwargs = {k: v for k, v in env_kwargs(state).items() if k not in ("noise", "noise_levels")}
     spec, _ = method_spec("tandem3d", state.recipe.noise, checkpoint=path, max_episode_steps=steps,
                           **{**kwargs, **noise})
-    seeds = training_seeds("validation", state.recipe.seed, episodes)
+    seeds = training_seeds("validation", state.recipe.seed, episodes, first=first)
     results, _ = run_episodes(spec, episodes, seeds[0], state.recipe.num_envs, progress=False,
                               backend=state.backend, address=state.address)
     state.played("validation", seeds)
@@ -421,13 +432,15 @@ def dagger(state: TrainState) -> None:
 
 
 # ---------------------------------------------------------------------- 5. trajectories
-def trajectory_prefixes(state: TrainState):
-    """`main` for ``DiscriminatorBatches.batch``: n -> a batch of random prefixes of the recorded trajectories."""
-    prefixes = all_prefixes(state.trajectories)
+def trajectory_prefixes(state: TrainState, trajectories: list[dict] | None = None):
+    """`main` for ``DiscriminatorBatches.batch``: n -> a batch of random prefixes of `trajectories` (default:
+    the trajectories phase's)."""
+    trajectories = state.trajectories if trajectories is None else trajectories
+    prefixes = all_prefixes(trajectories)
     if len(prefixes) == 0:
-        raise ValueError(f"the {len(state.trajectories)} trajectories hold no reading; record more or longer ones "
-                         f"(--trajectories.episodes, --trajectories.steps={state.recipe.trajectories.steps})")
-    return lambda n: prefix_batch(state.trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],
+        raise ValueError(f"the {len(trajectories)} trajectories hold no reading; record more or longer ones "
+                         "(--trajectories.episodes / --final-trajectories.episodes, and their --*.steps)")
+    return lambda n: prefix_batch(trajectories, prefixes[state.rng.integers(len(prefixes), size=n)],
                                   state.recipe.max_points, state.rng)
 
 

@@ -26,15 +26,18 @@ from tandem3d_ms.env.objects import atomic_write_bytes
 from tandem3d_ms.env.vector import check_backend_flags
 from tandem3d_ms.learner.checkpoint import load_checkpoint, load_state, save_checkpoint
 from tandem3d_ms.train import phases as P
+from tandem3d_ms.train.final_trajectories import final_trajectories
 from tandem3d_ms.train.ppo import ppo
 from tandem3d_ms.train.recipes import PRESETS, Recipe, check, preset, to_dict
 from tandem3d_ms.train.robustness import noise_fine_tune
 from tandem3d_ms.train.state import TrainState
 
 RUN_FILES = ("state.pt", "recipe.json", "demonstrations.pt", "trajectories.pt", "trajectory_explorer.pt",
-             "imitation.pt", "validate.pt", "best.pt", "export.pt", "progress.csv", "tensorboard")
+             "imitation.pt", "validate.pt", "best.pt", "final_trajectories.pt", "final_explorer.pt", "export.pt",
+             "progress.csv", "tensorboard")
 RESUMABLE = {"ppo.total_timesteps"}  # what a resumed run may always change: train on for longer
-PHASE_GROUPS = ("demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo", "noise_fine_tune")
+PHASE_GROUPS = ("demonstrations", "warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo",
+                "final_trajectories", "noise_fine_tune")
 """recipe groups named as their phases, in the order they run: a resumed run may change the settings of the
 phases after the last one it has begun"""
 
@@ -141,9 +144,11 @@ def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device
     if not state.done("ppo") and state.phase != "ppo":
         P.export(state, out / "imitation.pt")  # what the PPO phase is compared with
     ppo(state)
-    noise_fine_tune(state)  # starts from best.pt's networks
+    final_trajectories(state)  # both start from best.pt's networks, the second from the first's where it ran
+    noise_fine_tune(state)
     path = out / "export.pt"
-    if (out / "best.pt").is_file() and state.done("ppo") and not state.done("noise_fine_tune"):
+    after_ppo = state.done("final_trajectories") or state.done("noise_fine_tune")
+    if (out / "best.pt").is_file() and state.done("ppo") and not after_ppo:
         best = load_checkpoint(out / "best.pt", require=("explorer", "discriminator"))
         best["phases"] = list(state.phases)  # the record of the whole run; the weights of the best validation
         save_checkpoint(path, {k: v for k, v in best.items() if k not in ("format", "version")})

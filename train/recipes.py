@@ -10,6 +10,8 @@ dagger             the explorer runs, the expert labels every state it visits, t
 trajectories       the explorer's own uncut episodes; the discriminator is fine-tuned on their prefixes
 (imitation)        the networks so far are exported as ``imitation.pt``: what PPO has to beat
 ppo                PPO co-training on the paper's reward, the discriminator learning the explorer's clouds
+final_trajectories PPO's explorer's own uncut episodes; the discriminator is fine-tuned on their prefixes and
+                   moved back towards PPO's by validation (WiSE-FT)
 noise_fine_tune    the discriminator fine-tuned on clouds displaced as localisation noise displaces readings
                    (robustness to the paper's noise sweep), moved back towards PPO's result by validation
 =================  ======================================================================================
@@ -156,6 +158,25 @@ class PPO:
 
 
 @dataclass
+class FinalTrajectories:
+    episodes: int = 0
+    """trajectories of PPO's best explorer (without PPO: the networks so far) as evaluation moves it (greedy,
+    the recovery, the recipe's noise preset), nothing ending them (0: no such phase)"""
+    steps: int = 100
+    disc_steps: int = 4000
+    """discriminator steps on batches of these trajectories' prefixes alone"""
+    learning_rate: float = 1e-4
+    interpolation: tuple[float, ...] = (0.0, 0.5, 0.75, 1.0)
+    """WiSE-FT shares tried (0: PPO's discriminator, 1: the fine-tuned one); kept is the one whose validation
+    score (greedy, the recovery, validation seeds after PPO's: #actions + 500 x failure rate) is lowest"""
+    validation_episodes: int = 500
+    validation_steps: int = 2000
+    chunk: int = 250
+    """trajectories recorded between saves"""
+    checkpoint_every: int = 500
+
+
+@dataclass
 class NoiseFineTune:
     steps: int = 0
     """discriminator steps after PPO (0: none), from PPO's best validated networks, on batches mixed as the
@@ -228,6 +249,7 @@ class Recipe:
     dagger: Dagger = field(default_factory=Dagger)
     trajectories: Trajectories = field(default_factory=Trajectories)
     ppo: PPO = field(default_factory=PPO)
+    final_trajectories: FinalTrajectories = field(default_factory=FinalTrajectories)
     noise_fine_tune: NoiseFineTune = field(default_factory=NoiseFineTune)
 
 
@@ -244,6 +266,8 @@ def _paper_recipe(noise: str) -> Recipe:
         # the critic reads the discriminator's belief, which lets GAE lean on it (lambda 0.8) and the policy
         # learn at 1e-4 (docs/results.md, the fourth low run and the second high run)
         ppo=PPO(total_timesteps=250_000, belief_critic=True, gae_lambda=0.8, learning_rate=1e-4),
+        # no final_trajectories: --final-trajectories.episodes 2500 turns it on (docs/results.md, "The
+        # discriminator's last fine-tune")
         # no noise_fine_tune: on validation episodes it traded low-noise #actions for 10 mm success about one
         # for one (docs/results.md); --noise-fine-tune.steps 2000 turns it on
     )
@@ -260,6 +284,8 @@ def _smoke() -> Recipe:
                                   chunk=1),
         ppo=PPO(total_timesteps=64, num_steps=8, max_episode_steps=30, disc_updates=1, critic_warmup_iterations=1,
                 validate_every=2, validation_episodes=2, validation_steps=50, checkpoint_every=1, belief_critic=True),
+        final_trajectories=FinalTrajectories(episodes=2, steps=30, disc_steps=2, interpolation=(0.0, 1.0),
+                                             validation_episodes=2, validation_steps=50, chunk=1, checkpoint_every=1),
         noise_fine_tune=NoiseFineTune(steps=2, interpolation=(0.0, 1.0), validation_episodes=2, validation_steps=50,
                                       checkpoint_every=1),
     )
@@ -286,7 +312,8 @@ def _all_in_one() -> Recipe:
     (a guess is labelled once the warm-started teacher discriminator is sure), no trajectory phase."""
     paper = _paper_recipe("low")
     return dataclasses.replace(paper, name="all-in-one", all_in_one=True, noise_levels=None,
-                               trajectories=Trajectories(), ppo=PPO(), noise_fine_tune=NoiseFineTune())
+                               trajectories=Trajectories(), ppo=PPO(), final_trajectories=FinalTrajectories(),
+                               noise_fine_tune=NoiseFineTune())
 
 
 PRESETS = {"low": _paper_recipe("low"), "high": _paper_recipe("high"), "smoke": _smoke(),
@@ -332,15 +359,16 @@ def check(recipe: Recipe) -> Recipe:
         raise ValueError(f"--jitter={recipe.jitter!r}; expected metres >= 0")
     if recipe.trajectories.jitter is not None and recipe.trajectories.jitter < 0:
         raise ValueError(f"--trajectories.jitter={recipe.trajectories.jitter!r}; expected metres >= 0 or None")
-    d, w, b, g, t, p, n = (recipe.demonstrations, recipe.warm_start, recipe.behaviour_cloning, recipe.dagger,
-                           recipe.trajectories, recipe.ppo, recipe.noise_fine_tune)
+    d, w, b, g, t, p, f, n = (recipe.demonstrations, recipe.warm_start, recipe.behaviour_cloning, recipe.dagger,
+                              recipe.trajectories, recipe.ppo, recipe.final_trajectories, recipe.noise_fine_tune)
     for name, value in [("demonstrations.episodes", d.episodes), ("warm-start.steps", w.steps),
                         ("behaviour-cloning.steps", b.steps), ("dagger.rounds", g.rounds),
                         ("dagger.bc-steps", g.bc_steps), ("dagger.disc-updates", g.disc_updates),
                         ("trajectories.episodes", t.episodes), ("trajectories.val-episodes", t.val_episodes),
                         ("trajectories.disc-steps", t.disc_steps), ("ppo.total-timesteps", p.total_timesteps),
                         ("ppo.disc-updates", p.disc_updates), ("ppo.critic-warmup-iterations", p.critic_warmup_iterations),
-                        ("ppo.validation-episodes", p.validation_episodes), ("noise-fine-tune.steps", n.steps)]:
+                        ("ppo.validation-episodes", p.validation_episodes),
+                        ("final-trajectories.episodes", f.episodes), ("noise-fine-tune.steps", n.steps)]:
         positive(name, value, zero_ok=True)
     for name, value in [("demonstrations.steps", d.steps), ("demonstrations.chunk", d.chunk),
                         ("demonstrations.tangent-steps", d.tangent_steps), ("warm-start.checkpoint-every",
@@ -351,6 +379,11 @@ def check(recipe: Recipe) -> Recipe:
                         ("ppo.num-minibatches", p.num_minibatches), ("ppo.update-epochs", p.update_epochs),
                         ("ppo.max-episode-steps", p.max_episode_steps), ("ppo.validate-every", p.validate_every), ("ppo.validation-steps", p.validation_steps),
                         ("ppo.checkpoint-every", p.checkpoint_every),
+                        ("final-trajectories.steps", f.steps), ("final-trajectories.disc-steps", f.disc_steps),
+                        ("final-trajectories.validation-episodes", f.validation_episodes),
+                        ("final-trajectories.validation-steps", f.validation_steps),
+                        ("final-trajectories.chunk", f.chunk),
+                        ("final-trajectories.checkpoint-every", f.checkpoint_every),
                         ("noise-fine-tune.validation-episodes", n.validation_episodes),
                         ("noise-fine-tune.validation-steps", n.validation_steps),
                         ("noise-fine-tune.checkpoint-every", n.checkpoint_every)]:
@@ -372,6 +405,13 @@ def check(recipe: Recipe) -> Recipe:
     if n.steps and not t.episodes:
         raise ValueError(f"--noise-fine-tune.steps={n.steps} fine-tunes on the trajectories phase's trajectories; "
                          f"expected --trajectories.episodes > 0 (it is {t.episodes})")
+    if not f.interpolation or 0.0 not in f.interpolation:
+        raise ValueError(f"--final-trajectories.interpolation={f.interpolation}; expected shares in [0, 1] that "
+                         "include 0 (PPO's discriminator: validation keeps it unless a share does better)")
+    for value in f.interpolation:
+        share("final-trajectories.interpolation", value)
+    if not f.learning_rate > 0:
+        raise ValueError(f"--final-trajectories.learning-rate={f.learning_rate!r}; expected a positive number")
     if not t.interpolation:
         raise ValueError("--trajectories.interpolation is empty; expected one or more shares in [0, 1]")
     for value in t.interpolation:

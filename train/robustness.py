@@ -2,7 +2,7 @@
 
 Localisation noise moves a reading along the finger and turns its normal with the finger's surface, so a
 cloud under 10 mm of it no longer lies on the object; a discriminator that learned only clean clouds ends
-such episodes sure and wrong.  After PPO, the discriminator learns from the trajectories phase's batches,
+such episodes sure and wrong.  After PPO (and the final trajectories phase, where it runs), the discriminator learns from the trajectories phase's batches,
 a share of whose clouds are displaced as that noise displaces readings (``noise.displace_readings``); the
 explorer is left as PPO made it.  Learning noisy clouds makes the discriminator less sure of clean ones too,
 so its weights are then moved back towards PPO's (WiSE-FT): of the shares tried, validation keeps the one
@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tandem3d_ms.learner.checkpoint import load_checkpoint, load_state
-from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, set_lr, trajectory_prefixes, validate,
-                                      wise_mix)
+from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, load_best, set_lr, trajectory_prefixes,
+                                      validate, wise_mix)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 
@@ -26,12 +25,9 @@ def noise_fine_tune(state: TrainState) -> None:
     clock = PhaseClock(state, "noise_fine_tune")
     compute_threads(state, alone=True)
     saved = state.resumed("noise_fine_tune")
-    if "noise_start" not in state.extra:  # PPO's result: its best validated networks, as export.pt holds them
-        best = state.out / "best.pt"
-        if best.is_file():
-            data = load_checkpoint(best, require=("explorer", "discriminator"))
-            load_state(state.explorer, data["explorer"], "explorer", best)
-            load_state(state.discriminator, data["discriminator"], "discriminator", best)
+    if "noise_start" not in state.extra:
+        if not state.done("final_trajectories"):  # else the networks that phase left
+            load_best(state)  # PPO's result: its best validated networks, as export.pt holds them
         state.extra["noise_start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}
     batches = DiscriminatorBatches(state, localization=(cfg.share, cfg.localization))
     main = trajectory_prefixes(state)

@@ -8,6 +8,7 @@ holds:
 state.pt               the latest ``TrainState`` with the phase it is in and how far (resumed from)
 demonstrations.pt      the recorded demonstrations (grows chunk by chunk)
 trajectories.pt        the recorded trajectories and held-out trajectories (likewise)
+final_trajectories.pt  the trajectories of PPO's explorer (the final trajectories phase; likewise)
 imitation.pt           export of the networks before PPO (what PPO is compared with)
 best.pt                PPO's best validated networks
 export.pt              what ``tandem3d eval`` / ``render`` / ``table`` load

@@ -1,0 +1,96 @@
+"""A recipe's phase after PPO: the discriminator fine-tuned on the episodes of PPO's own explorer.
+
+PPO changes where the explorer touches, so the clouds it collects are no longer those of the imitation
+explorer the trajectories phase recorded.  This phase records trajectories of PPO's best validated explorer
+as evaluation moves it (greedy, the recovery, the recipe's noise preset, no discriminator ending them),
+fine-tunes the discriminator on their prefixes alone, and moves its weights back towards PPO's (WiSE-FT) by
+the share of `interpolation` whose validation score (#actions + 500 x failure rate, greedy episodes on
+validation seeds PPO's choice of its best networks did not play) is lowest.  Share 0, PPO's discriminator,
+is always among them, so validation can only keep PPO's result or a better one; the explorer is left as it
+is.  Measured on recorded episodes, a full fine-tune shortens episodes by about a tenth and costs success
+under high noise, which the share chosen trades back (docs/results.md).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from tandem3d_ms.env.seeds import training_seeds
+from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, load_best, set_lr,
+                                      trajectory_prefixes, validate, wise_mix)
+from tandem3d_ms.train.state import PhaseClock, TrainState
+from tandem3d_ms.train.trajectories import load_trajectories, record_trajectories, save_trajectories
+
+FILE = "final_trajectories.pt"
+
+
+def final_trajectories(state: TrainState) -> None:
+    cfg, recipe, path = state.recipe.final_trajectories, state.recipe, state.out / FILE
+    if cfg.episodes == 0 or state.done("final_trajectories"):
+        return
+    clock = PhaseClock(state, "final_trajectories")
+    saved = state.resumed("final_trajectories")
+    if "final_start" not in state.extra:  # PPO's result: its best validated networks, as export.pt holds them
+        load_best(state)
+        state.disc_optimizer.state.clear()  # Adam's moments start afresh at this phase's learning rate
+        state.extra["final_start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}
+    recorded = int(saved.get("recorded", 0))
+    own = load_trajectories(path)[0][:recorded] if recorded else []
+    explorer_file = export(state, state.out / "final_explorer.pt")
+    # after the trajectories phase's own episodes in the same seed block
+    seeds = training_seeds("trajectories", recipe.seed, cfg.episodes, first=recipe.trajectories.episodes)
+    kwargs = {k: v for k, v in env_kwargs(state).items() if k != "noise_levels"}  # the noise evaluation plays
+    while len(own) < cfg.episodes:
+        first = len(own)
+        count = min(cfg.chunk, cfg.episodes - first)
+        own += record_trajectories(explorer_file, count, cfg.steps, seeds[first], recipe.num_envs,
+                                   recovery_after=recipe.recovery_after, backend=state.backend,
+                                   address=state.address, **kwargs)
+        state.played("trajectories", seeds[first:first + count])
+        save_trajectories(path, own, [])
+        clock.env_steps += count * cfg.steps
+        state.global_step += count * cfg.steps
+        clock.save(recorded=len(own))
+        print(f"final trajectories: {len(own)}/{cfg.episodes} ({clock.elapsed():.0f} s)")
+    compute_threads(state, alone=True)
+    batches = DiscriminatorBatches(state, demo_share=0.0, synthetic_share=0.0, jitter=0.0)
+    main = trajectory_prefixes(state, own)
+    set_lr(state.disc_optimizer, cfg.learning_rate)
+    losses = []
+    for step in range(int(saved.get("step", 0)) + 1, cfg.disc_steps + 1):
+        losses.append(batches.step(main))
+        if step % cfg.checkpoint_every == 0 or step == cfg.disc_steps:
+            loss, accuracy = map(float, np.mean(losses, axis=0))
+            losses = []
+            state.log(phase="final_trajectories", iteration=step, wall_time=round(clock.elapsed(), 1),
+                      disc_loss=loss, disc_accuracy=accuracy)
+            print(f"final fine-tuning {step}/{cfg.disc_steps}: loss {loss:.3f}, accuracy {accuracy:.3f}")
+            if step == cfg.disc_steps:  # before the save: a resume redoes neither
+                choose_share(state, step, clock)
+            clock.save(recorded=len(own), step=step)
+    clock.finish()
+
+
+def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
+    """Set the discriminator to the WiSE-FT share with the lowest validation score (see the module's docstring);
+    each share's validation is logged."""
+    cfg, recipe = state.recipe.final_trajectories, state.recipe
+    start = state.extra["final_start"]
+    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
+    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
+    first = recipe.ppo.validation_episodes  # past the seeds that chose best.pt
+    rows = {}
+    for share in sorted(set(cfg.interpolation)):
+        mix(share)
+        rows[share] = row = validate(state, cfg.validation_episodes, cfg.validation_steps, first=first)
+        state.log(phase="final_trajectories-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
+                  interpolation=float(share), val_success_rate=row["success_rate"],
+                  val_actions_mean=row["actions_mean"])
+        print(f"WiSE-FT share {share:.2f}: validation success {row['success_rate']:.3f}, #actions "
+              f"{row['actions_mean']:.1f}, score {row['score']:.1f}")
+    share = min(rows, key=lambda s: (rows[s]["score"], s))  # ties: the smaller move
+    mix(share)
+    state.log(phase="final_trajectories-kept", iteration=step, wall_time=round(clock.elapsed(), 1),
+              interpolation=float(share), val_success_rate=rows[share]["success_rate"],
+              val_actions_mean=rows[share]["actions_mean"])
+    print(f"WiSE-FT: share {share:.2f} kept")
+    return float(share)
