@@ -35,6 +35,34 @@ def _train(*args, check_rc=True, **kwargs):
     return result
 
 
+def _kill_once(out, sizes, phase: str, key: str):
+    """Start a run in `out` and kill -9 its process group once state.pt is in `phase` with `key` >= 1."""
+    process = subprocess.Popen([*TRAIN, *sizes, "--out", str(out)], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline:
+        try:
+            state = load_checkpoint(out / "state.pt", require=("phase", "progress"))
+            if state["phase"] == phase and json.loads(state["progress"]).get(key, 0) >= 1:
+                break
+        except Exception:  # not written yet
+            pass
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+
+
+def _same_networks(whole, killed) -> dict:
+    """The export of `killed` (returned) holds the networks and the phases of `whole`'s."""
+    a = torch.load(whole / "export.pt", weights_only=True)
+    b = torch.load(killed / "export.pt", weights_only=True)
+    for part in ("explorer", "discriminator"):
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), (part, key)
+    assert [p["name"] for p in b["phases"]] == [p["name"] for p in a["phases"]]
+    return b
+
+
 # ---------------------------------------------------------------------- seeds
 def test_training_seed_blocks_lie_in_the_training_half_and_never_overlap():
     blocks = [training_seeds(phase, run_seed, BLOCK) for phase in PHASES for run_seed in (0, 1, 63)]
@@ -126,19 +154,7 @@ def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path)
     whole = tmp_path / "whole"
     _train(*sizes, "--out", whole, timeout=900)
     killed = tmp_path / "killed"
-    process = subprocess.Popen([*TRAIN, *sizes, "--out", str(killed)], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 600
-    while time.time() < deadline:
-        try:
-            state = load_checkpoint(killed / "state.pt", require=("phase", "progress"))
-            if state["phase"] == "dagger" and json.loads(state["progress"]).get("round", 0) >= 1:
-                break
-        except Exception:  # not written yet
-            pass
-        time.sleep(0.1)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
+    _kill_once(killed, sizes, "dagger", "round")
     assert not (killed / "export.pt").exists()
     from tandem3d_ms.train.pipeline import begun_phases
     begun = begun_phases(killed)
@@ -146,14 +162,9 @@ def test_a_run_killed_anywhere_before_ppo_resumes_to_the_same_networks(tmp_path)
     changed = _train(*sizes, "--dagger.rounds", "5", "--out", killed, "--resume", check_rc=False, timeout=120)
     assert changed.returncode == 2 and "dagger.rounds=4" in changed.stderr  # a begun phase keeps its settings
     _train(*sizes, "--out", killed, "--resume", timeout=900)
-    a = torch.load(whole / "export.pt", weights_only=True)
-    b = torch.load(killed / "export.pt", weights_only=True)
-    for part in ("explorer", "discriminator"):
-        for key in a[part]:
-            assert torch.equal(a[part][key], b[part][key]), (part, key)
+    b = _same_networks(whole, killed)
     rounds = [r["iteration"] for r in json.loads(b["history"]) if r["phase"] == "dagger"]
     assert rounds == [1, 2, 3, 4]
-    assert [p["name"] for p in b["phases"]] == [p["name"] for p in a["phases"]]
 
 
 @requires_objects
@@ -166,30 +177,13 @@ def test_a_run_killed_in_the_final_trajectories_phase_resumes_to_the_same_networ
     whole = tmp_path / "whole"
     _train(*sizes, "--out", whole, timeout=900)
     killed = tmp_path / "killed"
-    process = subprocess.Popen([*TRAIN, *sizes, "--out", str(killed)], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.time() + 600
-    while time.time() < deadline:
-        try:
-            state = load_checkpoint(killed / "state.pt", require=("phase", "progress"))
-            if state["phase"] == "final_trajectories" and json.loads(state["progress"]).get("recorded", 0) >= 1:
-                break
-        except Exception:  # not written yet
-            pass
-        time.sleep(0.05)
-    os.killpg(process.pid, signal.SIGKILL)
-    process.wait()
+    _kill_once(killed, sizes, "final_trajectories", "recorded")
     from tandem3d_ms.train.pipeline import begun_phases
     assert {"ppo", "final_trajectories"} <= begun_phases(killed)
     assert json.loads(load_checkpoint(killed / "state.pt")["progress"]).get("step", 0) < 4  # killed before its end
     _train(*sizes, "--out", killed, "--resume", timeout=900)
-    a = torch.load(whole / "export.pt", weights_only=True)
-    b = torch.load(killed / "export.pt", weights_only=True)
-    for part in ("explorer", "discriminator"):
-        for key in a[part]:
-            assert torch.equal(a[part][key], b[part][key]), (part, key)
-    assert [p["name"] for p in b["phases"]] == [p["name"] for p in a["phases"]]
-    assert [p["name"] for p in a["phases"]][-2:] == ["ppo", "final_trajectories"]
+    b = _same_networks(whole, killed)
+    assert [p["name"] for p in b["phases"]][-2:] == ["ppo", "final_trajectories"]
     kept = [r["interpolation"] for r in json.loads(b["history"]) if r["phase"] == "final_trajectories-kept"]
     assert len(kept) == 1
 

@@ -12,11 +12,9 @@ under high noise, which the share chosen trades back (docs/results.md).
 """
 from __future__ import annotations
 
-import numpy as np
-
 from tandem3d_ms.env.seeds import training_seeds
-from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, load_best, set_lr,
-                                      trajectory_prefixes, validate, wise_mix)
+from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, fine_tune_steps,
+                                      load_best, set_lr, trajectory_prefixes, validate, wise_mix)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 from tandem3d_ms.train.trajectories import load_trajectories, record_trajectories, save_trajectories
 
@@ -53,20 +51,9 @@ def final_trajectories(state: TrainState) -> None:
         print(f"final trajectories: {len(own)}/{cfg.episodes} ({clock.elapsed():.0f} s)")
     compute_threads(state, alone=True)
     batches = DiscriminatorBatches(state, demo_share=0.0, synthetic_share=0.0, jitter=0.0)
-    main = trajectory_prefixes(state, own)
     set_lr(state.disc_optimizer, cfg.learning_rate)
-    losses = []
-    for step in range(int(saved.get("step", 0)) + 1, cfg.disc_steps + 1):
-        losses.append(batches.step(main))
-        if step % cfg.checkpoint_every == 0 or step == cfg.disc_steps:
-            loss, accuracy = map(float, np.mean(losses, axis=0))
-            losses = []
-            state.log(phase="final_trajectories", iteration=step, wall_time=round(clock.elapsed(), 1),
-                      disc_loss=loss, disc_accuracy=accuracy)
-            print(f"final fine-tuning {step}/{cfg.disc_steps}: loss {loss:.3f}, accuracy {accuracy:.3f}")
-            if step == cfg.disc_steps:  # before the save: a resume redoes neither
-                choose_share(state, step, clock)
-            clock.save(recorded=len(own), step=step)
+    fine_tune_steps(state, clock, batches, trajectory_prefixes(state, own), cfg.disc_steps, cfg.checkpoint_every,
+                    lambda step: choose_share(state, step, clock), recorded=len(own))
     clock.finish()
 
 

@@ -510,6 +510,25 @@ def trajectories(state: TrainState) -> None:
     clock.finish()
 
 
+def fine_tune_steps(state: TrainState, clock: PhaseClock, batches: DiscriminatorBatches, main, steps: int,
+                    every: int, at_end, **progress) -> None:
+    """The discriminator's steps of a fine-tuning phase (``clock.name``) from the saved one to `steps`, on
+    `batches` filled by `main`: logged and saved (with `progress`) every `every` steps and at the last, where
+    `at_end(step)` runs first (a resume redoes neither)."""
+    losses = []
+    for step in range(int(state.resumed(clock.name).get("step", 0)) + 1, steps + 1):
+        losses.append(batches.step(main))
+        if step % every == 0 or step == steps:
+            loss, accuracy = map(float, np.mean(losses, axis=0))
+            losses = []
+            state.log(phase=clock.name, iteration=step, wall_time=round(clock.elapsed(), 1), disc_loss=loss,
+                      disc_accuracy=accuracy)
+            print(f"{clock.name.replace('_', ' ')} {step}/{steps}: loss {loss:.3f}, accuracy {accuracy:.3f}")
+            if step == steps:
+                at_end(step)
+            clock.save(step=step, **progress)
+
+
 def wise_mix(network: nn.Module, start: dict, tuned: dict, share: float) -> None:
     """WiSE-FT: set `network`'s weights to share x `tuned` + (1 - share) x `start` (state dicts)."""
     network.load_state_dict({k: share * v + (1.0 - share) * start[k].to(v.device) if v.is_floating_point() else v

@@ -11,10 +11,8 @@ of PPO's discriminator's.
 """
 from __future__ import annotations
 
-import numpy as np
-
-from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, load_best, set_lr, trajectory_prefixes,
-                                      validate, wise_mix)
+from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, fine_tune_steps, load_best, set_lr,
+                                      trajectory_prefixes, validate, wise_mix)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 
@@ -24,26 +22,14 @@ def noise_fine_tune(state: TrainState) -> None:
         return
     clock = PhaseClock(state, "noise_fine_tune")
     compute_threads(state, alone=True)
-    saved = state.resumed("noise_fine_tune")
     if "noise_start" not in state.extra:
         if not state.done("final_trajectories"):  # else the networks that phase left
             load_best(state)  # PPO's result: its best validated networks, as export.pt holds them
         state.extra["noise_start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}
     batches = DiscriminatorBatches(state, localization=(cfg.share, cfg.localization))
-    main = trajectory_prefixes(state)
     set_lr(state.disc_optimizer, cfg.learning_rate)
-    losses = []
-    for step in range(int(saved.get("step", 0)) + 1, cfg.steps + 1):
-        losses.append(batches.step(main))
-        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-            loss, accuracy = map(float, np.mean(losses, axis=0))
-            losses = []
-            state.log(phase="noise_fine_tune", iteration=step, wall_time=round(clock.elapsed(), 1), disc_loss=loss,
-                      disc_accuracy=accuracy)
-            print(f"noise fine-tuning {step}/{cfg.steps}: loss {loss:.3f}, accuracy {accuracy:.3f}")
-            if step == cfg.steps:  # before the save: a resume redoes neither
-                choose_share(state, step, clock)
-            clock.save(step=step)
+    fine_tune_steps(state, clock, batches, trajectory_prefixes(state), cfg.steps, cfg.checkpoint_every,
+                    lambda step: choose_share(state, step, clock))
     clock.finish()
 
 
