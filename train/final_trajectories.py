@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, fine_tune_steps,
-                                      load_best, set_lr, trajectory_prefixes, validate, wise_mix)
+                                      interpolate, load_best, set_lr, trajectory_prefixes, validate)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 from tandem3d_ms.train.trajectories import load_trajectories, record_trajectories, save_trajectories
 
@@ -58,26 +58,19 @@ def final_trajectories(state: TrainState) -> None:
 
 
 def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
-    """Set the discriminator to the WiSE-FT share with the lowest validation score (see the module's docstring);
-    each share's validation is logged."""
+    """Set the discriminator to the WiSE-FT share with the lowest validation score (``phases.interpolate``, on
+    validation seeds past the 200 that chose best.pt; see the module's docstring) and log the kept one."""
     cfg, recipe = state.recipe.final_trajectories, state.recipe
-    start = state.extra["final_start"]
-    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
-    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
-    first = recipe.ppo.validation_episodes  # past the seeds that chose best.pt
-    rows = {}
-    for share in sorted(set(cfg.interpolation)):
-        mix(share)
-        rows[share] = row = validate(state, cfg.validation_episodes, cfg.validation_steps, first=first)
-        state.log(phase="final_trajectories-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
-                  interpolation=float(share), val_success_rate=row["success_rate"],
-                  val_actions_mean=row["actions_mean"])
-        print(f"WiSE-FT share {share:.2f}: validation success {row['success_rate']:.3f}, #actions "
-              f"{row['actions_mean']:.1f}, score {row['score']:.1f}")
-    share = min(rows, key=lambda s: (rows[s]["score"], s))  # ties: the smaller move
-    mix(share)
+    shares, rows = sorted(set(cfg.interpolation)), []
+
+    def scores():
+        rows.append(validate(state, cfg.validation_episodes, cfg.validation_steps,
+                             first=recipe.ppo.validation_episodes))
+        return dict(val_success_rate=rows[-1]["success_rate"], val_actions_mean=rows[-1]["actions_mean"])
+
+    share = interpolate(state, shares, scores, step, clock, start=state.extra["final_start"],
+                        phase="final_trajectories", scored_on="validation")
+    kept = rows[shares.index(share)]
     state.log(phase="final_trajectories-kept", iteration=step, wall_time=round(clock.elapsed(), 1),
-              interpolation=float(share), val_success_rate=rows[share]["success_rate"],
-              val_actions_mean=rows[share]["actions_mean"])
-    print(f"WiSE-FT: share {share:.2f} kept")
+              interpolation=float(share), val_success_rate=kept["success_rate"], val_actions_mean=kept["actions_mean"])
     return float(share)

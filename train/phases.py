@@ -58,8 +58,9 @@ class DiscriminatorBatches:
     """Discriminator batches mixed from sources by share: `batch(main)` takes `recipe.synthetic_fraction` from
     synthetic touches and `recipe.demo_fraction` from demonstrations, `main` (n -> batch) filling the rest;
     every reading is then moved along the surface by a mean distance drawn up to `jitter` (default
-    `recipe.jitter`); `demo_share` and `synthetic_share` replace the recipe's shares.  With `localization` (share, metres) that share of the clouds is displaced as
-    localisation noise displaces readings, along the finger, each cloud by a mean drawn up to those metres."""
+    `recipe.jitter`); `demo_share` and `synthetic_share` replace the recipe's shares.  With `localization`
+    (share, metres) that share of the clouds is displaced as localisation noise displaces readings, along the
+    finger, each cloud by a mean drawn up to those metres."""
 
     def __init__(self, state: TrainState, demo_share: float | None = None, jitter: float | None = None,
                  localization: tuple[float, float] | None = None, synthetic_share: float | None = None):
@@ -535,20 +536,24 @@ def wise_mix(network: nn.Module, start: dict, tuned: dict, share: float) -> None
                              for k, v in tuned.items()})
 
 
-def interpolate(state: TrainState, shares, scores, step: int, clock: PhaseClock) -> float:
-    """WiSE-FT: the discriminator's weights set to share x fine-tuned + (1 - share) x start, for the share whose
-    held-out score (#actions + FAILURE_COST x failure rate) is lowest; each share's score is logged."""
-    start, tuned = state.extra["start"], {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
+def interpolate(state: TrainState, shares, scores, step: int, clock: PhaseClock, start: dict | None = None,
+                phase: str = "trajectories", scored_on: str = "held out") -> float:
+    """WiSE-FT: the discriminator's weights set to share x fine-tuned + (1 - share) x `start` (default: the
+    trajectories phase's), for the share whose score (#actions + FAILURE_COST x failure rate; `scores()`:
+    the row of the weights as they are, on `scored_on`) is lowest; each share's row is logged under
+    `phase`-interpolated."""
+    start = state.extra["start"] if start is None else start
+    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
     mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
 
     best = None
     for share in shares:
         mix(share)
         row = scores()
-        state.log(phase="trajectories-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
+        state.log(phase=f"{phase}-interpolated", iteration=step, wall_time=round(clock.elapsed(), 1),
                   interpolation=float(share), **row)
         score = selection_score(row["val_success_rate"], row["val_actions_mean"]) if row else 0.0
-        print(f"WiSE-FT share {share:.2f}: held out: success {row.get('val_success_rate', float('nan')):.3f}, "
+        print(f"WiSE-FT share {share:.2f}: {scored_on}: success {row.get('val_success_rate', float('nan')):.3f}, "
               f"#actions {row.get('val_actions_mean', float('nan')):.1f}")
         if best is None or score < best[0]:
             best = (score, share)

@@ -2,8 +2,8 @@
 
 Localisation noise moves a reading along the finger and turns its normal with the finger's surface, so a
 cloud under 10 mm of it no longer lies on the object; a discriminator that learned only clean clouds ends
-such episodes sure and wrong.  After PPO (and the final trajectories phase, where it runs), the discriminator learns from the trajectories phase's batches,
-a share of whose clouds are displaced as that noise displaces readings (``noise.displace_readings``); the
+such episodes sure and wrong.  After PPO (and the final trajectories phase, where it runs), the
+discriminator learns from the trajectories phase's batches, a share of whose clouds are displaced as that noise displaces readings (``noise.displace_readings``); the
 explorer is left as PPO made it.  Learning noisy clouds makes the discriminator less sure of clean ones too,
 so its weights are then moved back towards PPO's (WiSE-FT): of the shares tried, validation keeps the one
 most often right under the sweep's end whose score under the recipe's own noise stays within `tolerance`
