@@ -14,9 +14,9 @@ from __future__ import annotations
 
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, fine_tune_steps,
-                                      interpolate, load_best, set_lr, trajectory_prefixes, validate)
+                                      interpolate, load_best, record_in_chunks, set_lr, trajectory_prefixes, validate)
 from tandem3d_ms.train.state import PhaseClock, TrainState
-from tandem3d_ms.train.trajectories import load_trajectories, record_trajectories, save_trajectories
+from tandem3d_ms.train.trajectories import load_trajectories, save_trajectories
 
 FILE = "final_trajectories.pt"
 
@@ -37,18 +37,13 @@ def final_trajectories(state: TrainState) -> None:
     # after the trajectories phase's own episodes in the same seed block
     seeds = training_seeds("trajectories", recipe.seed, cfg.episodes, first=recipe.trajectories.episodes)
     kwargs = {k: v for k, v in env_kwargs(state).items() if k != "noise_levels"}  # the noise evaluation plays
-    while len(own) < cfg.episodes:
-        first = len(own)
-        count = min(cfg.chunk, cfg.episodes - first)
-        own += record_trajectories(explorer_file, count, cfg.steps, seeds[first], recipe.num_envs,
-                                   recovery_after=recipe.recovery_after, backend=state.backend,
-                                   address=state.address, **kwargs)
-        state.played("trajectories", seeds[first:first + count])
+
+    def save():
         save_trajectories(path, own, [])
-        clock.env_steps += count * cfg.steps
-        state.global_step += count * cfg.steps
         clock.save(recorded=len(own))
-        print(f"final trajectories: {len(own)}/{cfg.episodes} ({clock.elapsed():.0f} s)")
+
+    record_in_chunks(state, clock, explorer_file, own, seeds, cfg.steps, cfg.chunk, "trajectories",
+                     "final trajectories", save, **kwargs)
     compute_threads(state, alone=True)
     batches = DiscriminatorBatches(state, demo_share=0.0, synthetic_share=0.0, jitter=0.0)
     set_lr(state.disc_optimizer, cfg.learning_rate)

@@ -433,6 +433,25 @@ def dagger(state: TrainState) -> None:
 
 
 # ---------------------------------------------------------------------- 5. trajectories
+def record_in_chunks(state: TrainState, clock: PhaseClock, explorer_file, recorded: list, seeds: range, steps: int,
+                     chunk: int, phase: str, label: str, save, **env) -> None:
+    """Extend `recorded` with `steps`-move trajectories of `explorer_file` until it holds one per seed of
+    `seeds`, `chunk` at a time: after each chunk its seeds are booked under `phase`, its env steps counted and
+    `save()` called (a killed run loses at most one chunk)."""
+    recipe = state.recipe
+    while len(recorded) < len(seeds):
+        first = len(recorded)
+        count = min(chunk, len(seeds) - first)
+        recorded += record_trajectories(explorer_file, count, steps, seeds[first], recipe.num_envs,
+                                        recovery_after=recipe.recovery_after, backend=state.backend,
+                                        address=state.address, **env)
+        state.played(phase, seeds[first:first + count])
+        clock.env_steps += count * steps
+        state.global_step += count * steps
+        save()
+        print(f"{label}: {len(recorded)}/{len(seeds)} ({clock.elapsed():.0f} s)")
+
+
 def trajectory_prefixes(state: TrainState, trajectories: list[dict] | None = None):
     """`main` for ``DiscriminatorBatches.batch``: n -> a batch of random prefixes of `trajectories` (default:
     the trajectories phase's)."""
@@ -463,22 +482,15 @@ def trajectories(state: TrainState) -> None:
         state.trajectories, state.held_out = load_trajectories(path)
         state.trajectories, state.held_out = state.trajectories[:recorded], state.held_out[:held]
     explorer_file = export(state, state.out / "trajectory_explorer.pt")
+
+    def save():
+        save_trajectories(path, state.trajectories, state.held_out)
+        clock.save(recorded=len(state.trajectories), held=len(state.held_out))
+
     for kind, total, steps, phase in [("trajectories", cfg.episodes, cfg.steps, "trajectories"),
                                       ("held_out", cfg.val_episodes, cfg.val_steps, "held-out")]:
-        seeds = training_seeds(phase, recipe.seed, total)
-        while len(getattr(state, kind)) < total:
-            first = len(getattr(state, kind))
-            count = min(cfg.chunk, total - first)
-            more = record_trajectories(explorer_file, count, steps, seeds[first], recipe.num_envs,
-                                       recovery_after=recipe.recovery_after, backend=state.backend,
-                                       address=state.address, **env_kwargs(state))
-            setattr(state, kind, getattr(state, kind) + more)
-            state.played(phase, seeds[first:first + count])
-            save_trajectories(path, state.trajectories, state.held_out)
-            clock.env_steps += count * steps
-            state.global_step += count * steps
-            clock.save(recorded=len(state.trajectories), held=len(state.held_out))
-            print(f"{kind}: {len(getattr(state, kind))}/{total} ({clock.elapsed():.0f} s)")
+        record_in_chunks(state, clock, explorer_file, getattr(state, kind), training_seeds(phase, recipe.seed, total),
+                         steps, cfg.chunk, phase, kind, save, **env_kwargs(state))
     compute_threads(state, alone=True)
     batches = DiscriminatorBatches(state, jitter=cfg.jitter)
     main = trajectory_prefixes(state)
