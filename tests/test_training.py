@@ -235,6 +235,7 @@ def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
                        (["--trajectories.episodes", "0"], "--noise-fine-tune.steps=2"),
                        (["--final-trajectories.interpolation", "0.5", "1.0"], "include 0"),
                        (["--final-trajectories.disc-steps", "0"], "--final-trajectories.disc-steps=0"),
+                       (["--final-trajectories.schedule", "linear"], "--final-trajectories.schedule='linear'"),
                        (["--init", str(tmp_path / "missing.pt")], "does not exist"),
                        (["--address", "auto"], "--address auto needs --backend ray")]:
         result = _train("--recipe", "smoke", "--out", tmp_path / "run", *args, check_rc=False, timeout=120)
@@ -602,6 +603,36 @@ def test_the_final_trajectories_phase_keeps_the_share_with_the_lowest_validation
     # the full fine-tune is shortest but fails more often: its 35.0 actions cost 10 of score, 0.75's 36.2 only 7
     assert choose({0.0: (0.990, 39.2), 0.5: (0.988, 37.3), 0.75: (0.986, 36.2), 1.0: (0.970, 35.0)}) == 0.75
     assert choose({0.0: (0.990, 39.2), 0.5: (0.970, 37.3), 0.75: (0.960, 36.2), 1.0: (0.950, 35.0)}) == 0.0
+
+
+def test_a_fine_tune_follows_its_learning_rate_schedule_and_a_resume_goes_on_along_it():
+    """``phases.fine_tune_steps``: each step runs at the schedule's rate (cosine: the full rate first, half at the
+    middle, falling to near 0 at the last); resumed after step 3, the steps left run at the rates they had."""
+    from types import SimpleNamespace
+
+    from tandem3d_ms.train.phases import fine_tune_steps, scheduled_lr
+
+    def rates(schedule, resumed_at=0, steps=6):
+        net = torch.nn.Linear(2, 2)
+        optimizer = torch.optim.Adam(net.parameters(), lr=0.5)
+        used, logged = [], []
+        state = SimpleNamespace(disc_optimizer=optimizer, log=lambda **row: logged.append(row),
+                                resumed=lambda name: dict(step=resumed_at) if resumed_at else {})
+        batches = SimpleNamespace(step=lambda main: used.append(optimizer.param_groups[0]["lr"]) or (0.1, 0.9))
+        clock = SimpleNamespace(name="final_trajectories", elapsed=lambda: 1.0, save=lambda **progress: None)
+        fine_tune_steps(state, clock, batches, None, steps, 2, lambda step: None, learning_rate=1e-3,
+                        schedule=schedule)
+        assert [row["learning_rate"] for row in logged] == used[1 - resumed_at % 2::2]  # every 2nd step is logged
+        return used
+
+    cosine = rates("cosine")
+    assert cosine[0] == pytest.approx(1e-3) and cosine[3] == pytest.approx(0.5e-3)
+    assert all(a > b for a, b in zip(cosine, cosine[1:])) and 0 < cosine[-1] < 0.1e-3
+    assert rates("cosine", resumed_at=3) == cosine[3:]
+    assert rates("constant") == [pytest.approx(1e-3)] * 6
+    assert scheduled_lr(1e-3, "cosine", 1, 6) == cosine[0]
+    with pytest.raises(ValueError, match="schedule='linear'"):
+        scheduled_lr(1e-3, "linear", 1, 6)
 
 
 @requires_objects

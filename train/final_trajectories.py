@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, fine_tune_steps,
-                                      interpolate, load_best, record_in_chunks, set_lr, trajectory_prefixes, validate)
+                                      interpolate, load_best, record_in_chunks, trajectory_prefixes, validate)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 from tandem3d_ms.train.trajectories import load_trajectories, save_trajectories
 
@@ -46,9 +46,9 @@ def final_trajectories(state: TrainState) -> None:
                      "final trajectories", save, **kwargs)
     compute_threads(state, alone=True)
     batches = DiscriminatorBatches(state, demo_share=0.0, synthetic_share=0.0, jitter=0.0)
-    set_lr(state.disc_optimizer, cfg.learning_rate)
     fine_tune_steps(state, clock, batches, trajectory_prefixes(state, own), cfg.disc_steps, cfg.checkpoint_every,
-                    lambda step: choose_share(state, step, clock), recorded=len(own))
+                    lambda step: choose_share(state, step, clock), learning_rate=cfg.learning_rate,
+                    schedule=cfg.schedule, recorded=len(own))
     clock.finish()
 
 

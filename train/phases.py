@@ -523,19 +523,33 @@ def trajectories(state: TrainState) -> None:
     clock.finish()
 
 
+def scheduled_lr(learning_rate: float, schedule: str, step: int, steps: int) -> float:
+    """The learning rate of fine-tuning step `step` of 1..`steps`: constant, or a cosine from `learning_rate` at
+    step 1 down to 0 after the last."""
+    if schedule == "constant":
+        return float(learning_rate)
+    if schedule == "cosine":
+        return float(learning_rate * 0.5 * (1.0 + np.cos(np.pi * (step - 1) / steps)))
+    raise ValueError(f"schedule={schedule!r}; expected constant or cosine")
+
+
 def fine_tune_steps(state: TrainState, clock: PhaseClock, batches: DiscriminatorBatches, main, steps: int,
-                    every: int, at_end, **progress) -> None:
+                    every: int, at_end, learning_rate: float | None = None, schedule: str = "constant",
+                    **progress) -> None:
     """The discriminator's steps of a fine-tuning phase (``clock.name``) from the saved one to `steps`, on
     `batches` filled by `main`: logged and saved (with `progress`) every `every` steps and at the last, where
-    `at_end(step)` runs first (a resume redoes neither)."""
+    `at_end(step)` runs first (a resume redoes neither).  With `learning_rate`, each step's rate follows
+    `schedule` (``scheduled_lr``; a resume goes on along it); without, the optimiser's rate stays."""
     losses = []
     for step in range(int(state.resumed(clock.name).get("step", 0)) + 1, steps + 1):
+        if learning_rate is not None:
+            set_lr(state.disc_optimizer, scheduled_lr(learning_rate, schedule, step, steps))
         losses.append(batches.step(main))
         if step % every == 0 or step == steps:
             loss, accuracy = map(float, np.mean(losses, axis=0))
             losses = []
             state.log(phase=clock.name, iteration=step, wall_time=round(clock.elapsed(), 1), disc_loss=loss,
-                      disc_accuracy=accuracy)
+                      disc_accuracy=accuracy, learning_rate=state.disc_optimizer.param_groups[0]["lr"])
             print(f"{clock.name.replace('_', ' ')} {step}/{steps}: loss {loss:.3f}, accuracy {accuracy:.3f}")
             if step == steps:
                 at_end(step)

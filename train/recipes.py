@@ -157,6 +157,10 @@ class PPO:
     checkpoint_every: int = 2
 
 
+SCHEDULES = ("constant", "cosine")
+"""learning-rate schedules of a fine-tune's steps (``phases.scheduled_lr``)"""
+
+
 @dataclass
 class FinalTrajectories:
     episodes: int = 0
@@ -166,6 +170,8 @@ class FinalTrajectories:
     disc_steps: int = 4000
     """discriminator steps on batches of these trajectories' prefixes alone"""
     learning_rate: float = 1e-4
+    schedule: str = "constant"
+    """the learning rate over the steps: `learning_rate` throughout, or a cosine from it down to 0 at the last"""
     interpolation: tuple[float, ...] = (0.0, 0.5, 0.75, 1.0)
     """WiSE-FT shares tried (0: PPO's discriminator, 1: the fine-tuned one); kept is the one whose validation
     score (greedy, the recovery, validation seeds after PPO's: #actions + 500 x failure rate) is lowest"""
@@ -284,8 +290,9 @@ def _smoke() -> Recipe:
                                   chunk=1),
         ppo=PPO(total_timesteps=64, num_steps=8, max_episode_steps=30, disc_updates=1, critic_warmup_iterations=1,
                 validate_every=2, validation_episodes=2, validation_steps=50, checkpoint_every=1, belief_critic=True),
-        final_trajectories=FinalTrajectories(episodes=2, steps=30, disc_steps=2, interpolation=(0.0, 1.0),
-                                             validation_episodes=2, validation_steps=50, chunk=1, checkpoint_every=1),
+        final_trajectories=FinalTrajectories(episodes=2, steps=30, disc_steps=2, schedule="cosine",
+                                             interpolation=(0.0, 1.0), validation_episodes=2, validation_steps=50,
+                                             chunk=1, checkpoint_every=1),
         noise_fine_tune=NoiseFineTune(steps=2, interpolation=(0.0, 1.0), validation_episodes=2, validation_steps=50,
                                       checkpoint_every=1),
     )
@@ -412,6 +419,8 @@ def check(recipe: Recipe) -> Recipe:
         share("final-trajectories.interpolation", value)
     if not f.learning_rate > 0:
         raise ValueError(f"--final-trajectories.learning-rate={f.learning_rate!r}; expected a positive number")
+    if f.schedule not in SCHEDULES:
+        raise ValueError(f"--final-trajectories.schedule={f.schedule!r}; expected one of {', '.join(SCHEDULES)}")
     if not t.interpolation:
         raise ValueError("--trajectories.interpolation is empty; expected one or more shares in [0, 1]")
     for value in t.interpolation:
