@@ -2,7 +2,10 @@
 else from the package's own YCB10 meshes."""
 from __future__ import annotations
 
+import importlib
 import os
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +21,18 @@ def _objects_available() -> bool:
 
 requires_objects = pytest.mark.skipif(not _objects_available(), reason=(
     f"no object meshes: set {OBJECT_DIR_ENV} or run `python -m mani_skill.utils.download_asset ycb`"))
+
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def import_benchmark(name: str):
+    """The module of ``benchmarks/<name>.py`` (benchmarks are scripts, not a package)."""
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(BENCHMARKS))
 
 
 def make_env(**kwargs):

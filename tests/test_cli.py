@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import import_benchmark
 from tandem3d_ms.experiments.methods import CHECKPOINT_DIR
 
 CLI = [sys.executable, "-c", "from tandem3d_ms.cli import main; main()"]
@@ -60,11 +61,7 @@ def test_compare_checkpoints_refuses_seeds_outside_the_half_it_plays(args, expec
 
 
 def test_compare_checkpoints_validation_episodes_are_the_run_seeds_validation_block():
-    sys.path.insert(0, str(COMPARE.parent))
-    try:
-        from compare_checkpoints import first_seed
-    finally:
-        sys.path.remove(str(COMPARE.parent))
+    first_seed = import_benchmark("compare_checkpoints").first_seed
     from tandem3d_ms.env.seeds import TRAIN_SEEDS, training_seeds
 
     assert first_seed(10, 1_000_000, None, 0) == 1_000_000

@@ -5,28 +5,20 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from conftest import import_benchmark
 from tandem3d_ms.learner.checkpoint import save_checkpoint
 from tandem3d_ms.learner.models import Discriminator
 from tandem3d_ms.train.trajectories import save_trajectories
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
 def inputs():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import discriminator_inputs
-    finally:
-        sys.path.remove(str(BENCHMARKS))
-    return discriminator_inputs
+    return import_benchmark("discriminator_inputs")
 
 
 def _trajectories(count: int, rng: np.random.Generator) -> list[dict]:

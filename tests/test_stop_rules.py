@@ -2,22 +2,14 @@
 where its rule holds, is judged by the checkpoint's discriminator there, and fails when nothing stops it."""
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+from conftest import import_benchmark
 
 
 @pytest.fixture(scope="module")
 def stop_rules():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import stop_rules
-    finally:
-        sys.path.remove(str(BENCHMARKS))
-    return stop_rules
+    return import_benchmark("stop_rules")
 
 
 # belief rows: step, prediction, confidence, the gate's prediction, the gate's confidence
