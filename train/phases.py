@@ -27,7 +27,7 @@ from tandem3d_ms.learner.recognition import explorer_batch, readings_batch
 from tandem3d_ms.learner.synthetic import TouchSampler
 from tandem3d_ms.train.demonstrations import (cloud_batch, label_returns, load_demonstrations, record_demonstrations,
                                         save_demonstrations, step_batch)
-from tandem3d_ms.train.recipes import to_dict
+from tandem3d_ms.train.recipes import SCHEDULES, to_dict
 from tandem3d_ms.train.rollout import RolloutWorker
 from tandem3d_ms.train.state import PhaseClock, TrainState, discriminator_step
 from tandem3d_ms.train.trajectories import (all_prefixes, load_trajectories, prefix_batch, record_trajectories,
@@ -530,7 +530,7 @@ def scheduled_lr(learning_rate: float, schedule: str, step: int, steps: int) -> 
         return float(learning_rate)
     if schedule == "cosine":
         return float(learning_rate * 0.5 * (1.0 + np.cos(np.pi * (step - 1) / steps)))
-    raise ValueError(f"schedule={schedule!r}; expected constant or cosine")
+    raise ValueError(f"schedule={schedule!r}; expected one of {', '.join(SCHEDULES)}")
 
 
 def fine_tune_steps(state: TrainState, clock: PhaseClock, batches: DiscriminatorBatches, main, steps: int,

@@ -3,15 +3,15 @@
 Localisation noise moves a reading along the finger and turns its normal with the finger's surface, so a
 cloud under 10 mm of it no longer lies on the object; a discriminator that learned only clean clouds ends
 such episodes sure and wrong.  After PPO (and the final trajectories phase, where it runs), the
-discriminator learns from the trajectories phase's batches, a share of whose clouds are displaced as that noise displaces readings (``noise.displace_readings``); the
-explorer is left as PPO made it.  Learning noisy clouds makes the discriminator less sure of clean ones too,
-so its weights are then moved back towards PPO's (WiSE-FT): of the shares tried, validation keeps the one
-most often right under the sweep's end whose score under the recipe's own noise stays within `tolerance`
-of PPO's discriminator's.
+discriminator learns from the trajectories phase's batches, a share of whose clouds are displaced as that
+noise displaces readings (``noise.displace_readings``); the explorer is left as PPO made it.  Learning
+noisy clouds makes the discriminator less sure of clean ones too, so its weights are then moved back
+towards PPO's (WiSE-FT): of the shares tried, validation keeps the one most often right under the sweep's
+end whose score under the recipe's own noise stays within `tolerance` of PPO's discriminator's.
 """
 from __future__ import annotations
 
-from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, fine_tune_steps, load_best, set_lr,
+from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, fine_tune_steps, load_best,
                                       trajectory_prefixes, validate, wise_mix)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
@@ -27,9 +27,8 @@ def noise_fine_tune(state: TrainState) -> None:
             load_best(state)  # PPO's result: its best validated networks, as export.pt holds them
         state.extra["noise_start"] = {k: v.detach().clone().cpu() for k, v in state.discriminator.state_dict().items()}
     batches = DiscriminatorBatches(state, localization=(cfg.share, cfg.localization))
-    set_lr(state.disc_optimizer, cfg.learning_rate)
     fine_tune_steps(state, clock, batches, trajectory_prefixes(state), cfg.steps, cfg.checkpoint_every,
-                    lambda step: choose_share(state, step, clock))
+                    lambda step: choose_share(state, step, clock), learning_rate=cfg.learning_rate)
     clock.finish()
 
 
