@@ -297,6 +297,42 @@ def test_a_resumed_run_keeps_the_settings_of_the_phases_before_the_one_it_is_in(
     check_run_folder(tmp_path, final, resume=True, overwrite=False)  # nor has the final trajectories phase
 
 
+def test_a_run_started_from_another_runs_networks_keeps_that_runs_record(tmp_path):
+    """With --init the export's ``lineage`` holds the record of the runs that made its start, earliest first
+    (recipe, settings, phases), and a resumed run keeps it: a checkpoint made in two runs still says which
+    recipes and phases made it."""
+    import dataclasses
+
+    from tandem3d_ms.learner.checkpoint import save_checkpoint
+    from tandem3d_ms.train.pipeline import run
+    from tandem3d_ms.train.state import TrainState
+
+    smoke, replace = preset("smoke"), dataclasses.replace
+    nothing = replace(smoke, demonstrations=replace(smoke.demonstrations, episodes=0),
+                      warm_start=replace(smoke.warm_start, steps=0),
+                      behaviour_cloning=replace(smoke.behaviour_cloning, steps=0),
+                      dagger=replace(smoke.dagger, rounds=0),
+                      trajectories=replace(smoke.trajectories, episodes=0, val_episodes=0),
+                      ppo=replace(smoke.ppo, total_timesteps=0),
+                      final_trajectories=replace(smoke.final_trajectories, episodes=0),
+                      noise_fine_tune=replace(smoke.noise_fine_tune, steps=0))
+    start = torch.load(run(nothing, tmp_path / "first", tensorboard=False), weights_only=True)
+    earlier = [dict(name="demonstrations", env_steps=5, wall_s=1.5)]
+    start.update(recipe="low", phases=earlier, explorer={k: v + 1 for k, v in start["explorer"].items()})
+    save_checkpoint(tmp_path / "start.pt", {k: v for k, v in start.items() if k not in ("format", "version")})
+    second = run(nothing, tmp_path / "second", init=tmp_path / "start.pt", tensorboard=False)
+    third = torch.load(run(nothing, tmp_path / "third", init=second, tensorboard=False), weights_only=True)
+    assert [r["recipe"] for r in third["lineage"]] == ["low", "smoke"]
+    assert third["lineage"][0]["phases"] == earlier and third["lineage"][1]["phases"] == []
+    assert json.loads(third["lineage"][1]["recipe_settings"])["ppo"]["total_timesteps"] == 0
+    assert third["lineage"][0]["recipe_settings"] == start["recipe_settings"]
+    assert all(torch.equal(third["explorer"][k], v) for k, v in start["explorer"].items())
+    resumed = TrainState(nothing, tmp_path / "third", tensorboard=False)
+    resumed.load()
+    assert resumed.lineage == third["lineage"]
+    assert torch.load(tmp_path / "first" / "export.pt", weights_only=True)["lineage"] == []
+
+
 def test_every_shipped_learned_checkpoint_has_a_recipe():
     """Each method with weights is rebuilt by a preset that trains what the method runs: a baseline's
     discriminator on its own scripted explorer's episodes, All-in-one as one network, TANDEM3D (and PPO-ICP,
@@ -319,19 +355,25 @@ def test_the_shipped_tandem3d_checkpoints_are_their_recipes_exports(noise):
     """tandem3d_<noise>.pt is `tandem3d train --recipe <noise>`'s export: its metadata names the recipe, every
     phase ran (PPO for at least 200,000 env steps), and each setting it was trained with is the preset's
     today (a phase or setting added since, absent from its record, apart: it ran as its default), so the
-    README's command rebuilds it."""
+    README's command rebuilds it.  Where it was made in two runs of the recipe, the second starting from the
+    first's export (``--init``, its earlier phases set to 0), the two runs' phases are the recipe's in order
+    and each phase ran with the preset's settings in the run that ran it."""
     from tandem3d_ms.experiments.methods import checkpoint_path
-
-    shipped = torch.load(checkpoint_path("tandem3d", noise), weights_only=True, map_location="cpu")
-    assert shipped["recipe"] == noise
-    assert [p["name"] for p in shipped["phases"]] == PHASE_NAMES[:len(shipped["phases"])]
-    steps = {p["name"]: p["env_steps"] for p in shipped["phases"]}
-    assert steps["ppo"] >= 200_000 and all(p["wall_s"] > 0 for p in shipped["phases"])
     from tandem3d_ms.train.pipeline import _flat
 
-    trained = _flat(json.loads(shipped["recipe_settings"]))
+    shipped = torch.load(checkpoint_path("tandem3d", noise), weights_only=True, map_location="cpu")
+    runs = [*shipped.get("lineage", []), shipped]
+    phases = [p for r in runs for p in r["phases"]]
+    assert [p["name"] for p in phases] == PHASE_NAMES[:len(phases)]
+    steps = {p["name"]: p["env_steps"] for p in phases}
+    assert steps["ppo"] >= 200_000 and all(p["wall_s"] > 0 for p in phases)
     today = _flat(json.loads(json.dumps(to_dict(preset(noise)))))
-    assert {k: v for k, v in today.items() if k in trained} == trained
+    for r in runs:
+        assert r["recipe"] == noise
+        ran = {p["name"] for p in r["phases"]}
+        trained = {k: v for k, v in _flat(json.loads(r["recipe_settings"])).items()
+                   if k.split(".")[0] not in PHASE_NAMES or k.split(".")[0] in ran}
+        assert {k: v for k, v in today.items() if k in trained} == trained
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))

@@ -190,7 +190,7 @@ def export(state: TrainState, path, **keys):
     return save_checkpoint(path, dict(
         {k: (v.cpu() if torch.is_tensor(v) else v) for k, v in state.networks().items()}, greedy=True, **extra,
         recipe=recipe.name, recipe_settings=json.dumps(to_dict(recipe)), phases=list(state.phases),
-        global_step=state.global_step, history=json.dumps(state.history), **keys))
+        lineage=list(state.lineage), global_step=state.global_step, history=json.dumps(state.history), **keys))
 
 
 def load_best(state: TrainState) -> None:

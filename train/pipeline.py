@@ -138,6 +138,7 @@ def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device
     elif init_data is not None:  # a new run from another run's (or a shipped) networks
         load_state(state.explorer, init_data["explorer"], "explorer", init)
         load_state(state.discriminator, init_data["discriminator"], "discriminator", init)
+        state.lineage = lineage(init_data)
         state.save("init", done=True)
     for phase in (P.demonstrations, P.warm_start, P.behaviour_cloning, P.dagger, P.trajectories):
         phase(state)
@@ -151,6 +152,7 @@ def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device
     if (out / "best.pt").is_file() and state.done("ppo") and not after_ppo:
         best = load_checkpoint(out / "best.pt", require=("explorer", "discriminator"))
         best["phases"] = list(state.phases)  # the record of the whole run; the weights of the best validation
+        best["lineage"] = list(state.lineage)
         save_checkpoint(path, {k: v for k, v in best.items() if k not in ("format", "version")})
     else:
         P.export(state, path)
@@ -159,6 +161,14 @@ def run_checked(recipe: Recipe, out: Path, resume: bool, overwrite: bool, device
     total = sum(p["wall_s"] for p in state.phases)
     print(f"done: {state.global_step} env steps, {total / 60:.1f} min over {len(state.phases)} phases; {path}")
     return path
+
+
+def lineage(checkpoint: dict) -> list[dict]:
+    """The record of the runs that made an --init checkpoint, earliest first: its own lineage, then itself
+    (its recipe's name and settings and the phases it ran; None and [] for a checkpoint without a record)."""
+    return [*checkpoint.get("lineage", []), dict(recipe=checkpoint.get("recipe"),
+                                                 recipe_settings=checkpoint.get("recipe_settings"),
+                                                 phases=list(checkpoint.get("phases", [])))]
 
 
 @dataclass

@@ -156,6 +156,7 @@ class TrainState:
         self.global_step = 0
         self.history: list[dict] = []
         self.phases: list[dict] = []  # finished phases: {"name", "env_steps", "wall_s"}
+        self.lineage: list[dict] = []  # the runs this one's networks started from (--init), earliest first
         self.phase, self.progress = "", {}  # the phase under way and how far it got
         self.extra: dict = {}  # a phase's own tensors to resume with (e.g. the start policy)
         self.demos: list[dict] = []
@@ -215,8 +216,8 @@ class TrainState:
             **self.networks(), optimizer=self.optimizer.state_dict(), disc_optimizer=self.disc_optimizer.state_dict(),
             buffer=self.buffer.state(), dagger=self.dagger.state(), generator=self.generator.get_state(),
             torch_rng=torch.get_rng_state(), numpy_seed=numpy_seed, global_step=self.global_step,
-            history=json.dumps(self.history), phases=json.dumps(self.phases), phase=phase,
-            progress=json.dumps(self.progress), seeds=json.dumps(self.seeds), extra=self.extra,
+            history=json.dumps(self.history), phases=json.dumps(self.phases), lineage=json.dumps(self.lineage),
+            phase=phase, progress=json.dumps(self.progress), seeds=json.dumps(self.seeds), extra=self.extra,
             recipe=json.dumps(to_dict(self.recipe))))
         self._rewrite_progress_csv()
 
@@ -244,6 +245,7 @@ class TrainState:
         self.global_step = int(data["global_step"])
         self.history = list(json.loads(data["history"]))
         self.phases = list(json.loads(data["phases"]))
+        self.lineage = list(json.loads(data.get("lineage", "[]")))
         self.phase, self.progress = str(data["phase"]), dict(json.loads(data["progress"]))
         self.seeds = dict(json.loads(data["seeds"]))
         self.extra = dict(data["extra"])
