@@ -134,7 +134,8 @@ def test_the_smoke_recipe_runs_every_phase_and_its_export_evaluates(tmp_path):
         assert all(key in row for row in rows), key
     assert sum("val_success_rate" in row for row in rows) == 2
     logged = (out / "progress.csv").read_text()
-    assert all(f"\n{name}," in logged for name in ("warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo"))
+    assert all(f"\n{name}," in logged for name in ("warm_start", "behaviour_cloning", "dagger", "trajectories", "ppo",
+                                                  "final_trajectories-robustness"))
     # export.pt is what eval loads.
     from tandem3d_ms.cli import Eval, run_eval
 
@@ -236,6 +237,10 @@ def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
                        (["--final-trajectories.interpolation", "0.5", "1.0"], "include 0"),
                        (["--final-trajectories.disc-steps", "0"], "--final-trajectories.disc-steps=0"),
                        (["--final-trajectories.schedule", "linear"], "--final-trajectories.schedule='linear'"),
+                       (["--final-trajectories.localization-share", "1.5"],
+                        "--final-trajectories.localization-share=1.5"),
+                       (["--final-trajectories.robustness-tolerance", "-0.1"],
+                        "--final-trajectories.robustness-tolerance=-0.1"),
                        (["--init", str(tmp_path / "missing.pt")], "does not exist"),
                        (["--address", "auto"], "--address auto needs --backend ray")]:
         result = _train("--recipe", "smoke", "--out", tmp_path / "run", *args, check_rc=False, timeout=120)
@@ -374,6 +379,21 @@ def test_the_shipped_tandem3d_checkpoints_are_their_recipes_exports(noise):
         trained = {k: v for k, v in _flat(json.loads(r["recipe_settings"])).items()
                    if k.split(".")[0] not in PHASE_NAMES or k.split(".")[0] in ran}
         assert {k: v for k, v in today.items() if k in trained} == trained
+
+
+@pytest.mark.parametrize("noise", ["low", "high"])
+def test_ppo_icp_moves_as_the_shipped_tandem3d_explorer_moves(noise):
+    """PPO-ICP's checkpoint holds the shipped TANDEM3D explorer and moves it as TANDEM3D's does (ICP reads
+    no discriminator), so its Table I cell is the explorer of the TANDEM3D row."""
+    from tandem3d_ms.experiments.methods import checkpoint_path
+
+    tandem, icp = (torch.load(checkpoint_path(m, noise), weights_only=True, map_location="cpu")
+                   for m in ("tandem3d", "ppo-icp"))
+    assert tandem["explorer"].keys() == icp["explorer"].keys()
+    assert all(torch.equal(tandem["explorer"][k], icp["explorer"][k]) for k in tandem["explorer"])
+    for key in ("noise", "max_points", "explorer_recency", "explorer_counters", "num_actions", "greedy",
+                "recovery_after", "recovery_unstick", "recovery_new_point"):
+        assert tandem.get(key) == icp.get(key), key
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -620,6 +640,7 @@ def test_the_final_trajectories_phase_keeps_the_share_with_the_lowest_validation
 
     recipe = preset("smoke")
     recipe.final_trajectories.interpolation = (0.0, 0.5, 0.75, 1.0)
+    recipe.final_trajectories.robustness_tolerance = None  # no validation under localisation noise
 
     def choose(table):
         """choose_share with validation read from `table` (share -> (success, #actions))."""
@@ -645,6 +666,43 @@ def test_the_final_trajectories_phase_keeps_the_share_with_the_lowest_validation
     # the full fine-tune is shortest but fails more often: its 35.0 actions cost 10 of score, 0.75's 36.2 only 7
     assert choose({0.0: (0.990, 39.2), 0.5: (0.988, 37.3), 0.75: (0.986, 36.2), 1.0: (0.970, 35.0)}) == 0.75
     assert choose({0.0: (0.990, 39.2), 0.5: (0.970, 37.3), 0.75: (0.960, 36.2), 1.0: (0.950, 35.0)}) == 0.0
+
+
+def test_the_final_trajectories_phase_can_refuse_a_share_that_loses_success_under_localisation_noise(monkeypatch):
+    """With `robustness_tolerance` every share is also validated under `validation_localization`, on the same
+    validation seeds, and a share more than the tolerance below share 0's success there is not kept, however
+    short its episodes under the recipe's noise."""
+    from types import SimpleNamespace
+
+    from tandem3d_ms.train import final_trajectories as F
+
+    recipe = preset("smoke")
+    cfg = recipe.final_trajectories
+    cfg.interpolation, cfg.robustness_tolerance, cfg.validation_localization = (0.0, 0.5, 0.75, 1.0), 0.02, 0.01
+    plain = {0.0: (0.990, 33.6), 0.5: (0.990, 32.0), 0.75: (0.990, 31.0), 1.0: (0.985, 30.0)}
+    noisy = {0.0: (0.800, 100.0), 0.5: (0.790, 95.0), 0.75: (0.770, 90.0), 1.0: (0.700, 80.0)}
+    net = torch.nn.Linear(3, 2)
+    torch.nn.init.constant_(net.weight, 1.0), torch.nn.init.constant_(net.bias, 1.0)
+    calls, rows = [], []
+
+    def validate(state, episodes, steps, first=0, **noise):
+        calls.append((first, noise))
+        success, actions = (noisy if noise else plain)[round(float(net.weight.detach().mean()), 2)]
+        return dict(success_rate=success, actions_mean=actions, score=actions + 500 * (1 - success))
+
+    monkeypatch.setattr(F, "validate", validate)
+    state = SimpleNamespace(recipe=recipe, discriminator=net, log=lambda **row: rows.append(row),
+                            extra=dict(final_start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}))
+    assert F.choose_share(state, 10, SimpleNamespace(elapsed=lambda: 0.0)) == 0.5  # 0.75 loses 0.03 at 10 mm
+    assert torch.allclose(net.weight, torch.full_like(net.weight, 0.5))
+    assert calls == [(recipe.ppo.validation_episodes, {}), (recipe.ppo.validation_episodes,
+                                                            {"localization_mean": 0.01})] * 4
+    assert [r["interpolation"] for r in rows if r["phase"] == "final_trajectories-robustness"] == [0.0, 0.5, 0.75, 1.0]
+    cfg.robustness_tolerance = None  # the plain rule: the lowest score (1.0 pays 2.5 for its failures)
+    calls.clear()
+    torch.nn.init.constant_(net.weight, 1.0), torch.nn.init.constant_(net.bias, 1.0)
+    assert F.choose_share(state, 10, SimpleNamespace(elapsed=lambda: 0.0)) == 0.75
+    assert all(not noise for _, noise in calls)
 
 
 def test_a_fine_tune_follows_its_learning_rate_schedule_and_a_resume_goes_on_along_it():

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, fine_tune_steps,
-                                      interpolate, load_best, record_in_chunks, trajectory_prefixes, validate)
+                                      load_best, record_in_chunks, trajectory_prefixes, validate, wise_mix)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 from tandem3d_ms.train.trajectories import load_trajectories, save_trajectories
 
@@ -45,7 +45,8 @@ def final_trajectories(state: TrainState) -> None:
     record_in_chunks(state, clock, explorer_file, own, seeds, cfg.steps, cfg.chunk, "trajectories",
                      "final trajectories", save, **kwargs)
     compute_threads(state, alone=True)
-    batches = DiscriminatorBatches(state, demo_share=0.0, synthetic_share=0.0, jitter=0.0)
+    batches = DiscriminatorBatches(state, demo_share=0.0, synthetic_share=0.0, jitter=0.0,
+                                   localization=(cfg.localization_share, cfg.localization) if cfg.localization_share else None)
     fine_tune_steps(state, clock, batches, trajectory_prefixes(state, own), cfg.disc_steps, cfg.checkpoint_every,
                     lambda step: choose_share(state, step, clock), learning_rate=cfg.learning_rate,
                     schedule=cfg.schedule, recorded=len(own))
@@ -53,19 +54,38 @@ def final_trajectories(state: TrainState) -> None:
 
 
 def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
-    """Set the discriminator to the WiSE-FT share with the lowest validation score (``phases.interpolate``, on
-    validation seeds past the 200 that chose best.pt; see the module's docstring) and log the kept one."""
+    """Set the discriminator to the WiSE-FT share with the lowest validation score (on validation seeds past the
+    200 that chose best.pt; see the module's docstring) and log the kept one.  With `robustness_tolerance`,
+    each share is also validated under `validation_localization` of localisation noise, and only the shares
+    whose success there is at most that tolerance below share 0's may be kept (share 0 always may)."""
     cfg, recipe = state.recipe.final_trajectories, state.recipe
-    shares, rows = sorted(set(cfg.interpolation)), []
-
-    def scores():
-        rows.append(validate(state, cfg.validation_episodes, cfg.validation_steps,
-                             first=recipe.ppo.validation_episodes))
-        return dict(val_success_rate=rows[-1]["success_rate"], val_actions_mean=rows[-1]["actions_mean"])
-
-    share = interpolate(state, shares, scores, step, clock, start=state.extra["final_start"],
-                        phase="final_trajectories", scored_on="validation")
-    kept = rows[shares.index(share)]
+    start = state.extra["final_start"]
+    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
+    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
+    rows = {}
+    for share in sorted(set(cfg.interpolation)):
+        mix(share)
+        plain = validate(state, cfg.validation_episodes, cfg.validation_steps, first=recipe.ppo.validation_episodes)
+        noisy = None
+        if cfg.robustness_tolerance is not None:
+            noisy = validate(state, cfg.validation_episodes, cfg.validation_steps, first=recipe.ppo.validation_episodes,
+                             localization_mean=cfg.validation_localization)
+        rows[share] = plain, noisy
+        for phase, row in (("final_trajectories-interpolated", plain), ("final_trajectories-robustness", noisy)):
+            if row is not None:
+                state.log(phase=phase, iteration=step, wall_time=round(clock.elapsed(), 1), interpolation=float(share),
+                          val_success_rate=row["success_rate"], val_actions_mean=row["actions_mean"])
+        print(f"WiSE-FT share {share:.2f}: validation success {plain['success_rate']:.3f}, #actions "
+              f"{plain['actions_mean']:.1f}" + ("" if noisy is None else
+              f"; with {1e3 * cfg.validation_localization:g} mm localisation noise {noisy['success_rate']:.3f}, "
+              f"#actions {noisy['actions_mean']:.1f}"))
+    floor = None if cfg.robustness_tolerance is None else rows[0.0][1]["success_rate"] - cfg.robustness_tolerance
+    allowed = [s for s, (_, noisy) in rows.items() if floor is None or noisy["success_rate"] >= floor - 1e-9]
+    share = min(allowed, key=lambda s: (rows[s][0]["score"], s))  # ties: the smaller move
+    mix(share)
+    state.extra["interpolation"] = float(share)
+    kept = rows[share][0]
+    print(f"WiSE-FT: share {share:.2f} kept")
     state.log(phase="final_trajectories-kept", iteration=step, wall_time=round(clock.elapsed(), 1),
               interpolation=float(share), val_success_rate=kept["success_rate"], val_actions_mean=kept["actions_mean"])
     return float(share)

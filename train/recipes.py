@@ -177,6 +177,16 @@ class FinalTrajectories:
     score (greedy, the recovery, validation seeds after PPO's: #actions + 500 x failure rate) is lowest"""
     validation_episodes: int = 500
     validation_steps: int = 2000
+    localization_share: float = 0.0
+    """share of the fine-tune's clouds displaced as localisation noise displaces readings, each cloud by a mean
+    drawn up to `localization` (``noise.displace_readings``; 0: the clean prefixes alone)"""
+    localization: float = 0.012
+    """metres"""
+    robustness_tolerance: Optional[float] = None
+    """with it, each share is also validated under `validation_localization` of localisation noise, and a share
+    whose success there falls more than this below share 0's is not kept (None: no such validation)"""
+    validation_localization: float = 0.010
+    """metres: the paper's sweep end"""
     chunk: int = 250
     """trajectories recorded between saves"""
     checkpoint_every: int = 500
@@ -292,7 +302,8 @@ def _smoke() -> Recipe:
                 validate_every=2, validation_episodes=2, validation_steps=50, checkpoint_every=1, belief_critic=True),
         final_trajectories=FinalTrajectories(episodes=2, steps=30, disc_steps=2, schedule="cosine",
                                              interpolation=(0.0, 1.0), validation_episodes=2, validation_steps=50,
-                                             chunk=1, checkpoint_every=1),
+                                             localization_share=0.5, robustness_tolerance=0.5, chunk=1,
+                                             checkpoint_every=1),
         noise_fine_tune=NoiseFineTune(steps=2, interpolation=(0.0, 1.0), validation_episodes=2, validation_steps=50,
                                       checkpoint_every=1),
     )
@@ -421,6 +432,15 @@ def check(recipe: Recipe) -> Recipe:
         raise ValueError(f"--final-trajectories.learning-rate={f.learning_rate!r}; expected a positive number")
     if f.schedule not in SCHEDULES:
         raise ValueError(f"--final-trajectories.schedule={f.schedule!r}; expected one of {', '.join(SCHEDULES)}")
+    share("final-trajectories.localization-share", f.localization_share)
+    if not 0.0 < f.localization < 0.05:
+        raise ValueError(f"--final-trajectories.localization={f.localization!r}; expected metres in (0, 0.05)")
+    if f.robustness_tolerance is not None and not 0.0 <= f.robustness_tolerance <= 1.0:
+        raise ValueError(f"--final-trajectories.robustness-tolerance={f.robustness_tolerance!r}; expected a share "
+                         "in [0, 1] or None")
+    if not 0.0 < f.validation_localization < 0.05:
+        raise ValueError(f"--final-trajectories.validation-localization={f.validation_localization!r}; expected "
+                         "metres in (0, 0.05)")
     if not t.interpolation:
         raise ValueError("--trajectories.interpolation is empty; expected one or more shares in [0, 1]")
     for value in t.interpolation:
