@@ -15,8 +15,8 @@ tandem3d       the TANDEM3D explorer                 the co-trained TANDEM3D dis
 =============  ====================================  ============================================
 
 Weights live in ``assets/checkpoints/<method>_<noise>.pt``; Edge-ICP needs none.  PPO-ICP's file holds the
-TANDEM3D explorer (``ppo-icp_<noise>.pt`` is a copy of ``tandem3d_<noise>.pt``; ICP reads neither's
-discriminator).
+TANDEM3D explorer (``ppo-icp_<noise>.pt`` holds the explorer of ``tandem3d_<noise>.pt``, weight for weight;
+ICP reads neither's discriminator).
 """
 from __future__ import annotations
 
