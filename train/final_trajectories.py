@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, fine_tune_steps,
-                                      load_best, record_in_chunks, trajectory_prefixes, validate, wise_mix)
+                                      load_best, record_in_chunks, trajectory_prefixes, validate, wise_mixer)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 from tandem3d_ms.train.trajectories import load_trajectories, save_trajectories
 
@@ -59,9 +59,7 @@ def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
     each share is also validated under `validation_localization` of localisation noise, and only the shares
     whose success there is at most that tolerance below share 0's may be kept (share 0 always may)."""
     cfg, recipe = state.recipe.final_trajectories, state.recipe
-    start = state.extra["final_start"]
-    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
-    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
+    mix = wise_mixer(state, state.extra["final_start"])
     rows = {}
     for share in sorted(set(cfg.interpolation)):
         mix(share)

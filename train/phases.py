@@ -562,15 +562,19 @@ def wise_mix(network: nn.Module, start: dict, tuned: dict, share: float) -> None
                              for k, v in tuned.items()})
 
 
+def wise_mixer(state: TrainState, start: dict):
+    """`mix(share)`: WiSE-FT between `start` and the discriminator's weights as they are now (``wise_mix``)."""
+    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
+    return lambda share: wise_mix(state.discriminator, start, tuned, share)
+
+
 def interpolate(state: TrainState, shares, scores, step: int, clock: PhaseClock, start: dict | None = None,
                 phase: str = "trajectories", scored_on: str = "held out") -> float:
     """WiSE-FT: the discriminator's weights set to share x fine-tuned + (1 - share) x `start` (default: the
     trajectories phase's), for the share whose score (#actions + FAILURE_COST x failure rate; `scores()`:
     the row of the weights as they are, on `scored_on`) is lowest; each share's row is logged under
     `phase`-interpolated."""
-    start = state.extra["start"] if start is None else start
-    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
-    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
+    mix = wise_mixer(state, state.extra["start"] if start is None else start)
 
     best = None
     for share in shares:

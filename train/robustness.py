@@ -12,7 +12,7 @@ end whose score under the recipe's own noise stays within `tolerance` of PPO's d
 from __future__ import annotations
 
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, fine_tune_steps, load_best,
-                                      trajectory_prefixes, validate, wise_mix)
+                                      trajectory_prefixes, validate, wise_mixer)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 
@@ -35,9 +35,7 @@ def noise_fine_tune(state: TrainState) -> None:
 def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
     """Set the discriminator to the WiSE-FT share kept by validation (see the module's docstring)."""
     cfg = state.recipe.noise_fine_tune
-    start = state.extra["noise_start"]
-    tuned = {k: v.detach().clone() for k, v in state.discriminator.state_dict().items()}
-    mix = lambda share: wise_mix(state.discriminator, start, tuned, share)  # noqa: E731
+    mix = wise_mixer(state, state.extra["noise_start"])
 
     rows = {}
     for share in sorted(set(cfg.interpolation)):
