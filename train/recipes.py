@@ -282,13 +282,12 @@ def _paper_recipe(noise: str) -> Recipe:
         # the critic reads the discriminator's belief, which lets GAE lean on it (lambda 0.8) and the policy
         # learn at 1e-4 (docs/results.md, the fourth low run and the second high run)
         ppo=PPO(total_timesteps=250_000, belief_critic=True, gae_lambda=0.8, learning_rate=1e-4),
-        # low: the discriminator's last fine-tune, a tenth of its clouds displaced, its share guarded under
-        # 10 mm of localisation noise (docs/results.md, "low, the final phase with displaced clouds"); high:
-        # none, for on its validation episodes every share cost success (--final-trajectories.episodes 2500
-        # turns it on)
+        # the discriminator's last fine-tune, a tenth of its clouds displaced; under low noise its share is
+        # guarded under 10 mm of localisation noise (docs/results.md, "low, the final phase with displaced
+        # clouds" and "The same on high, a tenth displaced")
         final_trajectories=FinalTrajectories(episodes=2500, schedule="cosine", disc_steps=12000,
-                                             localization_share=0.1, robustness_tolerance=0.02)
-        if noise == "low" else FinalTrajectories(),
+                                             localization_share=0.1,
+                                             robustness_tolerance=0.02 if noise == "low" else None),
         # no noise_fine_tune: on validation episodes it traded low-noise #actions for 10 mm success about one
         # for one (docs/results.md); --noise-fine-tune.steps 2000 turns it on
     )
