@@ -602,7 +602,7 @@ def test_noise_fine_tune_keeps_the_most_robust_share_within_the_tolerance(monkey
     noise is within the tolerance of share 0's; the discriminator is left at that share."""
     from types import SimpleNamespace
 
-    from tandem3d_ms.train import robustness
+    from tandem3d_ms.train import phases, robustness
 
     net = torch.nn.Linear(3, 2)
     torch.nn.init.constant_(net.weight, 1.0), torch.nn.init.constant_(net.bias, 1.0)  # the fine-tuned weights
@@ -611,13 +611,13 @@ def test_noise_fine_tune_keeps_the_most_robust_share_within_the_tolerance(monkey
     # by share: (score-relevant #actions under the recipe's noise, success under 10 mm)
     table = {0.0: (34.0, 0.77), 0.25: (35.0, 0.84), 0.5: (35.6, 0.86), 1.0: (42.0, 0.90)}
 
-    def validate(state, episodes, steps, **noise):
+    def validate(state, episodes, steps, first=0, **noise):
         share = round(float(net.weight.detach().mean()), 2)
         actions, robust = table[share]
         success = robust if noise else 1.0
         return dict(success_rate=success, actions_mean=actions, score=actions + 500 * (1 - success))
 
-    monkeypatch.setattr(robustness, "validate", validate)
+    monkeypatch.setattr(phases, "validate", validate)  # validate_shares plays every share
     rows = []
     state = SimpleNamespace(recipe=recipe, discriminator=net, log=lambda **row: rows.append(row),
                             extra=dict(noise_start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}))
@@ -637,6 +637,7 @@ def test_the_final_trajectories_phase_keeps_the_share_with_the_lowest_validation
     from types import SimpleNamespace
 
     from tandem3d_ms.train import final_trajectories as F
+    from tandem3d_ms.train import phases
 
     recipe = preset("smoke")
     recipe.final_trajectories.interpolation = (0.0, 0.5, 0.75, 1.0)
@@ -654,7 +655,7 @@ def test_the_final_trajectories_phase_keeps_the_share_with_the_lowest_validation
             success, actions = table[round(float(net.weight.detach().mean()), 2)]
             return dict(success_rate=success, actions_mean=actions, score=actions + 500 * (1 - success))
 
-        monkeypatch.setattr(F, "validate", validate)
+        monkeypatch.setattr(phases, "validate", validate)
         state = SimpleNamespace(recipe=recipe, discriminator=net, log=lambda **row: rows.append(row),
                                 extra=dict(final_start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}))
         share = F.choose_share(state, 10, SimpleNamespace(elapsed=lambda: 0.0))
@@ -675,6 +676,7 @@ def test_the_final_trajectories_phase_can_refuse_a_share_that_loses_success_unde
     from types import SimpleNamespace
 
     from tandem3d_ms.train import final_trajectories as F
+    from tandem3d_ms.train import phases
 
     recipe = preset("smoke")
     cfg = recipe.final_trajectories
@@ -690,7 +692,7 @@ def test_the_final_trajectories_phase_can_refuse_a_share_that_loses_success_unde
         success, actions = (noisy if noise else plain)[round(float(net.weight.detach().mean()), 2)]
         return dict(success_rate=success, actions_mean=actions, score=actions + 500 * (1 - success))
 
-    monkeypatch.setattr(F, "validate", validate)
+    monkeypatch.setattr(phases, "validate", validate)
     state = SimpleNamespace(recipe=recipe, discriminator=net, log=lambda **row: rows.append(row),
                             extra=dict(final_start={k: torch.zeros_like(v) for k, v in net.state_dict().items()}))
     assert F.choose_share(state, 10, SimpleNamespace(elapsed=lambda: 0.0)) == 0.5  # 0.75 loses 0.03 at 10 mm

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from tandem3d_ms.env.seeds import training_seeds
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, env_kwargs, export, fine_tune_steps,
-                                      load_best, record_in_chunks, trajectory_prefixes, validate, wise_mixer)
+                                      load_best, record_in_chunks, trajectory_prefixes, validate_shares, wise_mixer)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 from tandem3d_ms.train.trajectories import load_trajectories, save_trajectories
 
@@ -60,24 +60,11 @@ def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
     whose success there is at most that tolerance below share 0's may be kept (share 0 always may)."""
     cfg, recipe = state.recipe.final_trajectories, state.recipe
     mix = wise_mixer(state, state.extra["final_start"])
-    rows = {}
-    for share in sorted(set(cfg.interpolation)):
-        mix(share)
-        plain = validate(state, cfg.validation_episodes, cfg.validation_steps, first=recipe.ppo.validation_episodes)
-        noisy = None
-        if cfg.robustness_tolerance is not None:
-            noisy = validate(state, cfg.validation_episodes, cfg.validation_steps, first=recipe.ppo.validation_episodes,
-                             localization_mean=cfg.validation_localization)
-        rows[share] = plain, noisy
-        for phase, row in (("final_trajectories-interpolated", plain), ("final_trajectories-robustness", noisy)):
-            if row is not None:
-                state.log(phase=phase, iteration=step, wall_time=round(clock.elapsed(), 1), interpolation=float(share),
-                          val_success_rate=row["success_rate"], val_actions_mean=row["actions_mean"])
-        print(f"WiSE-FT share {share:.2f}: validation success {plain['success_rate']:.3f}, #actions "
-              f"{plain['actions_mean']:.1f}" + ("" if noisy is None else
-              f"; with {1e3 * cfg.validation_localization:g} mm localisation noise {noisy['success_rate']:.3f}, "
-              f"#actions {noisy['actions_mean']:.1f}"))
-    floor = None if cfg.robustness_tolerance is None else rows[0.0][1]["success_rate"] - cfg.robustness_tolerance
+    guarded = cfg.robustness_tolerance is not None
+    rows = validate_shares(state, mix, cfg.interpolation, step, clock, "final_trajectories", cfg.validation_episodes,
+                           cfg.validation_steps, first=recipe.ppo.validation_episodes,
+                           localization=cfg.validation_localization if guarded else None)
+    floor = rows[0.0][1]["success_rate"] - cfg.robustness_tolerance if guarded else None
     allowed = [s for s, (_, noisy) in rows.items() if floor is None or noisy["success_rate"] >= floor - 1e-9]
     share = min(allowed, key=lambda s: (rows[s][0]["score"], s))  # ties: the smaller move
     mix(share)

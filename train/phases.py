@@ -568,6 +568,29 @@ def wise_mixer(state: TrainState, start: dict):
     return lambda share: wise_mix(state.discriminator, start, tuned, share)
 
 
+def validate_shares(state: TrainState, mix, shares, step: int, clock: PhaseClock, phase: str, episodes: int,
+                    steps: int, first: int = 0, localization: float | None = None) -> dict:
+    """Each WiSE-FT share (``mix(share)``) validated on the same validation episodes, under the recipe's noise
+    and, with `localization` (metres), again under that much localisation noise: {share: (plain, noisy or
+    None)}, each row logged as `phase`-interpolated and `phase`-robustness."""
+    rows = {}
+    for share in sorted(set(shares)):
+        mix(share)
+        plain = validate(state, episodes, steps, first=first)
+        noisy = None if localization is None else validate(state, episodes, steps, first=first,
+                                                            localization_mean=localization)
+        rows[share] = plain, noisy
+        for name, row in ((f"{phase}-interpolated", plain), (f"{phase}-robustness", noisy)):
+            if row is not None:
+                state.log(phase=name, iteration=step, wall_time=round(clock.elapsed(), 1), interpolation=float(share),
+                          val_success_rate=row["success_rate"], val_actions_mean=row["actions_mean"])
+        print(f"WiSE-FT share {share:.2f}: validation success {plain['success_rate']:.3f}, #actions "
+              f"{plain['actions_mean']:.1f}" + ("" if noisy is None else
+              f"; with {1e3 * localization:g} mm localisation noise {noisy['success_rate']:.3f}, "
+              f"#actions {noisy['actions_mean']:.1f}"))
+    return rows
+
+
 def interpolate(state: TrainState, shares, scores, step: int, clock: PhaseClock, start: dict | None = None,
                 phase: str = "trajectories", scored_on: str = "held out") -> float:
     """WiSE-FT: the discriminator's weights set to share x fine-tuned + (1 - share) x `start` (default: the

@@ -12,7 +12,7 @@ end whose score under the recipe's own noise stays within `tolerance` of PPO's d
 from __future__ import annotations
 
 from tandem3d_ms.train.phases import (DiscriminatorBatches, compute_threads, fine_tune_steps, load_best,
-                                      trajectory_prefixes, validate, wise_mixer)
+                                      trajectory_prefixes, validate_shares, wise_mixer)
 from tandem3d_ms.train.state import PhaseClock, TrainState
 
 
@@ -37,19 +37,8 @@ def choose_share(state: TrainState, step: int, clock: PhaseClock) -> float:
     cfg = state.recipe.noise_fine_tune
     mix = wise_mixer(state, state.extra["noise_start"])
 
-    rows = {}
-    for share in sorted(set(cfg.interpolation)):
-        mix(share)
-        plain = validate(state, cfg.validation_episodes, cfg.validation_steps)
-        noisy = validate(state, cfg.validation_episodes, cfg.validation_steps,
-                         localization_mean=cfg.validation_localization)
-        rows[share] = plain, noisy
-        for phase, row in (("noise_fine_tune-interpolated", plain), ("noise_fine_tune-robustness", noisy)):
-            state.log(phase=phase, iteration=step, wall_time=round(clock.elapsed(), 1), interpolation=float(share),
-                      val_success_rate=row["success_rate"], val_actions_mean=row["actions_mean"])
-        print(f"WiSE-FT share {share:.2f}: validation success {plain['success_rate']:.3f}, #actions "
-              f"{plain['actions_mean']:.1f}; with {1e3 * cfg.validation_localization:g} mm localisation noise "
-              f"{noisy['success_rate']:.3f}, #actions {noisy['actions_mean']:.1f}")
+    rows = validate_shares(state, mix, cfg.interpolation, step, clock, "noise_fine_tune", cfg.validation_episodes,
+                           cfg.validation_steps, localization=cfg.validation_localization)
     limit = rows[0.0][0]["score"] * (1.0 + cfg.tolerance)
     allowed = [share for share, (plain, _) in rows.items() if plain["score"] <= limit]  # share 0 always is
     share = max(allowed, key=lambda s: (rows[s][1]["success_rate"], -s))  # ties: the smaller move
