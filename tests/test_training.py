@@ -251,6 +251,28 @@ def test_bad_settings_are_refused_in_one_line_before_any_work(tmp_path):
     assert resume.returncode == 2 and "holds no run to resume" in resume.stderr
 
 
+@pytest.mark.parametrize("phase, field, value, says", [
+    ("final_trajectories", "localization", 0.0, "--final-trajectories.localization=0.0; expected metres in (0, 0.05)"),
+    ("final_trajectories", "validation_localization", 0.0,
+     "--final-trajectories.validation-localization=0.0; expected metres in (0, 0.05)"),
+    ("noise_fine_tune", "localization", 0.05, "--noise-fine-tune.localization=0.05; expected metres in (0, 0.05)"),
+    ("noise_fine_tune", "validation_localization", -0.001,
+     "--noise-fine-tune.validation-localization=-0.001; expected metres in [0, 0.05)"),
+    ("noise_fine_tune", "validation_localization", float("nan"), "expected metres in [0, 0.05)")])
+def test_distances_outside_their_range_are_refused(phase, field, value, says):
+    recipe = preset("smoke")
+    setattr(getattr(recipe, phase), field, value)
+    with pytest.raises(ValueError) as refused:
+        check(recipe)
+    assert says in str(refused.value)
+
+
+def test_the_noise_fine_tune_may_validate_without_localisation_noise():
+    recipe = preset("smoke")
+    recipe.noise_fine_tune.validation_localization = 0.0
+    assert check(recipe) is recipe
+
+
 def test_a_resumed_run_must_have_its_recipe(tmp_path):
     from tandem3d_ms.train.pipeline import RunFolderError, check_run_folder
     from tandem3d_ms.train.recipes import to_dict

@@ -365,6 +365,10 @@ def check(recipe: Recipe) -> Recipe:
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"--{name}={value!r}; expected a share in [0, 1]")
 
+    def metres(name, value, zero_ok=False):
+        if not (0.0 <= value if zero_ok else 0.0 < value) or not value < 0.05:
+            raise ValueError(f"--{name}={value!r}; expected metres in {'[' if zero_ok else '('}0, 0.05)")
+
     positive("num-envs", recipe.num_envs)
     positive("threads", recipe.threads)
     positive("max-points", recipe.max_points)
@@ -412,11 +416,8 @@ def check(recipe: Recipe) -> Recipe:
         positive(name, value)
     share("dagger.beta", g.beta)
     share("noise-fine-tune.share", n.share)
-    if not 0.0 < n.localization < 0.05:
-        raise ValueError(f"--noise-fine-tune.localization={n.localization!r}; expected metres in (0, 0.05)")
-    if not 0.0 <= n.validation_localization < 0.05:
-        raise ValueError(f"--noise-fine-tune.validation-localization={n.validation_localization!r}; expected "
-                         "metres in [0, 0.05)")
+    metres("noise-fine-tune.localization", n.localization)
+    metres("noise-fine-tune.validation-localization", n.validation_localization, zero_ok=True)
     if not n.interpolation or 0.0 not in n.interpolation:
         raise ValueError(f"--noise-fine-tune.interpolation={n.interpolation}; expected shares in [0, 1] that "
                          "include 0 (PPO's discriminator, the baseline of the tolerance)")
@@ -437,14 +438,11 @@ def check(recipe: Recipe) -> Recipe:
     if f.schedule not in SCHEDULES:
         raise ValueError(f"--final-trajectories.schedule={f.schedule!r}; expected one of {', '.join(SCHEDULES)}")
     share("final-trajectories.localization-share", f.localization_share)
-    if not 0.0 < f.localization < 0.05:
-        raise ValueError(f"--final-trajectories.localization={f.localization!r}; expected metres in (0, 0.05)")
+    metres("final-trajectories.localization", f.localization)
     if f.robustness_tolerance is not None and not 0.0 <= f.robustness_tolerance <= 1.0:
         raise ValueError(f"--final-trajectories.robustness-tolerance={f.robustness_tolerance!r}; expected a share "
                          "in [0, 1] or None")
-    if not 0.0 < f.validation_localization < 0.05:
-        raise ValueError(f"--final-trajectories.validation-localization={f.validation_localization!r}; expected "
-                         "metres in (0, 0.05)")
+    metres("final-trajectories.validation-localization", f.validation_localization)
     if not t.interpolation:
         raise ValueError("--trajectories.interpolation is empty; expected one or more shares in [0, 1]")
     for value in t.interpolation:
