@@ -283,11 +283,12 @@ def _paper_recipe(noise: str) -> Recipe:
         # learn at 1e-4 (docs/results.md, the fourth low run and the second high run)
         ppo=PPO(total_timesteps=250_000, belief_critic=True, gae_lambda=0.8, learning_rate=1e-4),
         # the discriminator's last fine-tune, a tenth of its clouds displaced; under low noise its share is
-        # guarded under 10 mm of localisation noise (docs/results.md, "low, the final phase with displaced
-        # clouds" and "The same on high, a tenth displaced")
-        final_trajectories=FinalTrajectories(episodes=2500, schedule="cosine", disc_steps=12000,
-                                             localization_share=0.1,
-                                             robustness_tolerance=0.02 if noise == "low" else None),
+        # guarded under 10 mm of localisation noise, under high noise it has twice the episodes and steps and
+        # its share is chosen on 1,500 validation episodes (docs/results.md, "low, the final phase with
+        # displaced clouds" and "high: twice the final phase, its share chosen on 1,500 episodes")
+        final_trajectories=FinalTrajectories(schedule="cosine", localization_share=0.1, **(
+            dict(episodes=2500, disc_steps=12000, robustness_tolerance=0.02) if noise == "low" else
+            dict(episodes=5000, disc_steps=20000, validation_episodes=1500))),
         # no noise_fine_tune: on validation episodes it traded low-noise #actions for 10 mm success about one
         # for one (docs/results.md); --noise-fine-tune.steps 2000 turns it on
     )
